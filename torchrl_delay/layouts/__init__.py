@@ -20,7 +20,9 @@ from torchrl_delay.layouts.base import (
 from torchrl_delay.layouts.registry import available_layouts, get_layout, register_layout
 
 # Importing the task modules registers their layouts.
-from torchrl_delay.layouts import vmas as _vmas  # noqa: E402, F401  isort: skip
+from torchrl_delay.layouts import vmas as _vmas  # noqa: F401  isort: skip
+from torchrl_delay.layouts import mpe as _mpe  # noqa: F401  isort: skip
+from torchrl_delay.layouts import mamujoco as _mamujoco  # noqa: F401  isort: skip
 
 __all__ = [
     "Block",

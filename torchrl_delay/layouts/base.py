@@ -90,7 +90,9 @@ class Segment:
 
     def __post_init__(self) -> None:
         if self.size <= 0 or self.start < 0:
-            raise LayoutError(f"Segment(start={self.start}, size={self.size}): need start >= 0, size > 0.")
+            raise LayoutError(
+                f"Segment(start={self.start}, size={self.size}): need start >= 0, size > 0."
+            )
         if self.sign not in (1, -1):
             raise LayoutError(f"Segment sign must be +1 or -1, got {self.sign}.")
         if self.anchor is not None and self.anchor < 0:
@@ -206,7 +208,9 @@ class GroupLayout:
                     continue
                 for i in range(seg.anchor, seg.anchor + seg.size):
                     if i >= self.obs_dim:
-                        raise LayoutError(f"{where}: block {block.name!r} anchor feature {i} >= obs_dim.")
+                        raise LayoutError(
+                            f"{where}: block {block.name!r} anchor feature {i} >= obs_dim."
+                        )
                     if i in owner:
                         raise LayoutError(
                             f"{where}: block {block.name!r} is relative to feature {i}, which is itself "
@@ -214,7 +218,9 @@ class GroupLayout:
                         )
         for name, start, size in self.local:
             if start < 0 or start + size > self.obs_dim:
-                raise LayoutError(f"{where}: local feature {name!r} [{start}:{start + size}] out of range.")
+                raise LayoutError(
+                    f"{where}: local feature {name!r} [{start}:{start + size}] out of range."
+                )
             clash = [owner[i] for i in range(start, start + size) if i in owner]
             if clash:
                 raise LayoutError(f"{where}: local feature {name!r} overlaps block {clash[0]!r}.")
@@ -227,7 +233,9 @@ class GroupLayout:
                     comm_anchor.append(-1 if seg.anchor is None else seg.anchor + j)
                     comm_sign.append(float(seg.sign))
         feature_block = torch.full((self.obs_dim,), -1, dtype=torch.long)
-        feature_block[torch.tensor(comm_index, dtype=torch.long)] = torch.tensor(comm_block, dtype=torch.long)
+        feature_block[torch.tensor(comm_index, dtype=torch.long)] = torch.tensor(
+            comm_block, dtype=torch.long
+        )
         object.__setattr__(self, "comm_index", torch.tensor(comm_index, dtype=torch.long))
         object.__setattr__(self, "comm_block", torch.tensor(comm_block, dtype=torch.long))
         object.__setattr__(self, "comm_anchor", torch.tensor(comm_anchor, dtype=torch.long))
@@ -323,7 +331,9 @@ class GroupLayout:
                 f"{shape}; its agent dimension (-2) should be {self.n_agents}."
             )
         if not spec.dtype.is_floating_point:
-            raise LayoutError(f"Observation {key!r} has dtype {spec.dtype}; a float observation is required.")
+            raise LayoutError(
+                f"Observation {key!r} has dtype {spec.dtype}; a float observation is required."
+            )
 
     def describe(self) -> str:
         """A human-readable table of the layout."""
@@ -368,7 +378,9 @@ class ObservationLayout:
         for g in self.groups:
             if g.group == group:
                 return g
-        raise KeyError(f"Layout {self.task!r} has no group {group!r}; groups: {[g.group for g in self.groups]}")
+        raise KeyError(
+            f"Layout {self.task!r} has no group {group!r}; groups: {[g.group for g in self.groups]}"
+        )
 
     def __iter__(self):
         return iter(self.groups)

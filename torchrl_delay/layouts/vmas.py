@@ -54,7 +54,7 @@ def balance_layout(n_agents: int = 3, group: str = "agents") -> ObservationLayou
 
 @register_layout("vmas/buzz_wire")
 def buzz_wire_layout(n_agents: int = 2, group: str = "agents") -> ObservationLayout:
-    start, size = BUZZ_WIRE_SHARED_FEATURES[0], BUZZ_WIRE_SHARED_FEATURES[1] - BUZZ_WIRE_SHARED_FEATURES[0]
+    size = BUZZ_WIRE_SHARED_FEATURES[1] - BUZZ_WIRE_SHARED_FEATURES[0]
     native = 6
     blocks = []
     for m in range(n_agents - 1):
@@ -70,4 +70,6 @@ def buzz_wire_layout(n_agents: int = 2, group: str = "agents") -> ObservationLay
         blocks=tuple(blocks),
         local=(("own_pos", 0, 2), ("own_vel", 2, 2), ("own_to_goal", 4, 2)),
     )
-    return ObservationLayout("vmas/buzz_wire", (g,), meta={"shared_features": BUZZ_WIRE_SHARED_FEATURES})
+    return ObservationLayout(
+        "vmas/buzz_wire", (g,), meta={"shared_features": BUZZ_WIRE_SHARED_FEATURES}
+    )

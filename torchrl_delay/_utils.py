@@ -1,0 +1,36 @@
+"""Small helpers shared by the stateful transforms (delay channel, belief filter, smoothing)."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+
+
+def env_reset_mask(
+    tensordict: TensorDictBase | None, reset_keys: list[NestedKey], n: int, device
+) -> torch.Tensor:
+    """Flat ``[N]`` mask of the environments being reset (``N`` envs, batch dims flattened).
+
+    Any ``"_reset"`` entry found (root or per group, of any trailing shape) marks its environment; no
+    entry at all means a full reset, as in torchrl.
+    """
+    mask = None
+    if tensordict is not None:
+        for key in reset_keys:
+            r = tensordict.get(key, None)
+            if r is None:
+                continue
+            r = r.reshape(n, -1).any(-1).to(device)
+            mask = r if mask is None else mask | r
+    if mask is None:
+        mask = torch.ones(n, dtype=torch.bool, device=device)
+    return mask
+
+
+def derive_seed(seed: int, salt: int) -> int:
+    """A 63-bit seed derived from ``seed`` and a per-transform ``salt`` (SplitMix64 finaliser)."""
+    z = (int(seed) * 0x9E3779B97F4A7C15 + salt) & 0xFFFFFFFFFFFFFFFF
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    return (z ^ (z >> 31)) & 0x7FFFFFFFFFFFFFFF

@@ -1,0 +1,40 @@
+"""The delay channel: delay and loss models, and the transform that applies them per stream."""
+
+from torchrl_delay.channel.models import (
+    BernoulliLoss,
+    BinomialDelay,
+    DelayModel,
+    EmpiricalDelay,
+    FixedDelay,
+    GilbertElliottLoss,
+    HoldDelay,
+    LossModel,
+    NoLoss,
+    PoissonDelay,
+    RDCUniformDelay,
+    ScheduledDelay,
+    StreamProcess,
+    TruncatedNormalDelay,
+    UniformDelay,
+)
+from torchrl_delay.channel.transform import ChannelKeys, DelayChannel
+
+__all__ = [
+    "BernoulliLoss",
+    "BinomialDelay",
+    "ChannelKeys",
+    "DelayChannel",
+    "DelayModel",
+    "EmpiricalDelay",
+    "FixedDelay",
+    "GilbertElliottLoss",
+    "HoldDelay",
+    "LossModel",
+    "NoLoss",
+    "PoissonDelay",
+    "RDCUniformDelay",
+    "ScheduledDelay",
+    "StreamProcess",
+    "TruncatedNormalDelay",
+    "UniformDelay",
+]

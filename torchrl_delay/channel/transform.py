@@ -1,0 +1,487 @@
+"""The delay channel: timestamped per-stream packets with stochastic delay and loss, as a Transform.
+
+Model
+-----
+For every agent group of the layout, a *stream* is one (environment, receiver agent, block) triple.
+At every control step ``t`` (the episode step, 0 at reset) the block's source emits one packet on each
+stream carrying the block exactly as the receiver would have observed it at ``t`` (stamp ``t``).
+
+* **Per-packet delay** (default models): the packet draws a delay ``τ`` and arrives at ``t + τ``. With
+  ``fifo=True`` (default) order per stream is kept: a packet never arrives before an earlier one, its
+  arrival is ``max(t + τ, arrival of the previous packet)``. ``fifo=False`` lets packets overtake.
+* **Receiver-side delay** (:class:`~torchrl_delay.channel.models.RDCUniformDelay`): the value drawn at
+  ``t`` is the age of the newest stamp released at ``t``; all pending packets stamped ``≤ t - τ`` arrive.
+* **Loss**: a lost packet never arrives (the loss model decides per packet). A packet whose delay
+  exceeds ``max_delay`` is lost as well (the buffer cannot hold it) and counted apart
+  (:meth:`DelayChannel.statistics`). A bounded delay model whose support exceeds ``max_delay`` is a
+  configuration error and raises at construction.
+* **Multi-rate sources**: ``period=k`` emits a block only every ``k`` steps, with a random per-env,
+  per-block phase drawn at reset.
+* Several packets may arrive in one step (after a burst of high delays); an outage shows the last
+  packet, which holds.
+* **Reset**: at reset every stream holds the reset observation (stamp 0, age 0), and the reset
+  observation is reported as the one packet that arrived, so a downstream filter initialises from it.
+  A partial reset (``"_reset"``) re-initialises only the environments asked.
+
+Outputs (per group, beside the observation; all registered in the specs)
+------------------------------------------------------------------------
+* ``observation`` (the layout's key): the delay-unaware view. Local features are current; each block
+  holds the newest-stamped packet received so far, exactly as observed at its stamp (RDC's semantics).
+* ``true_observation``: the ground truth (metrics only, never for the policy). If an upstream transform
+  (e.g. :class:`~torchrl_delay.channel.noise.ObservationNoise`) already wrote this key, it is kept.
+* ``block_age`` ``[..., K]``: ``t`` minus the stamp of what each block shows.
+* ``packets``: the packets that arrived at this step, per block in increasing stamp order:
+  ``value`` ``[..., M, C]`` (the group's communicated vector in *absolute* coordinates, block ``k``'s
+  features holding the ``m``-th packet of stream ``k``), ``stamp`` and ``age`` ``[..., M, K]`` and
+  ``mask`` ``[..., M, K]`` (``True`` where slot ``m`` holds a packet). ``M = max_delay + 1`` bounds the
+  arrivals of one step.
+* ``step``: the episode step ``t`` of each env, ``[..., 1]`` at the group level.
+
+Implementation
+--------------
+State lives on the transform (it is too large to copy through ``step_mdp`` every step) and is masked by
+hand at partial resets. The history is a ring of ``L = max_delay + 1`` slots indexed by a *global* step
+counter, so writing a step is one slice assignment for all envs; each slot remembers the episode stamp
+of every env. The step path is tensor operations over envs × agents × blocks × slots: no Python loop runs
+over environments, agents or packets (only over the few agent groups).
+
+Example:
+    >>> import torch
+    >>> from torchrl.envs import TransformedEnv
+    >>> from torchrl.envs.libs.vmas import VmasEnv
+    >>> from torchrl_delay.channel import DelayChannel, FixedDelay
+    >>> from torchrl_delay.layouts import get_layout
+    >>> base = VmasEnv("balance", num_envs=4, continuous_actions=True, seed=0)
+    >>> env = TransformedEnv(base, DelayChannel(get_layout("vmas/balance"), FixedDelay(3)))
+    >>> td = env.rollout(6)
+    >>> td["next", "agents", "block_age"][0, :, 0].tolist()  # env 0, agent 0, both blocks
+    [[1, 1], [2, 2], [3, 3], [3, 3], [3, 3], [3, 3]]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Binary, Composite, Unbounded
+
+from torchrl_delay._seeding import SeededTransform
+from torchrl_delay._utils import env_reset_mask
+from torchrl_delay.channel.models import DelayModel, FixedDelay, LossModel, NoLoss
+from torchrl_delay.layouts.base import GroupLayout, LayoutError, ObservationLayout
+
+__all__ = ["ChannelKeys", "DelayChannel"]
+
+
+@dataclass(frozen=True)
+class ChannelKeys:
+    """Names of the entries the channel writes beside each group's observation."""
+
+    true_observation: str = "true_observation"
+    block_age: str = "block_age"
+    packets: str = "packets"
+    step: str = "step"
+
+
+class _GroupState:
+    """Per-group buffers of the channel (flat env dim ``N``)."""
+
+    def __init__(self, layout: GroupLayout, n: int, a: int, max_delay: int, device, dtype) -> None:
+        k, c, L = layout.n_blocks, layout.comm_dim, max_delay + 1
+        self.hist_raw = torch.zeros(
+            n, a, L, c, device=device, dtype=dtype
+        )  # block features as observed
+        self.hist_abs = torch.zeros(n, a, L, c, device=device, dtype=dtype)  # ... in absolute frame
+        self.slot_stamp = torch.zeros(n, L, dtype=torch.long, device=device)
+        self.pending = torch.zeros(n, a, k, L, dtype=torch.bool, device=device)
+        self.arrival = torch.zeros(n, a, k, L, dtype=torch.long, device=device)
+        self.last_arrival = torch.zeros(n, a, k, dtype=torch.long, device=device)
+        self.shown_raw = torch.zeros(n, a, c, device=device, dtype=dtype)
+        self.shown_stamp = torch.zeros(n, a, k, dtype=torch.long, device=device)
+        self.step = torch.zeros(n, dtype=torch.long, device=device)
+        self.phase = torch.zeros(n, 1, k, dtype=torch.long, device=device)
+        self.delay_state: torch.Tensor | None = None
+        self.loss_state: torch.Tensor | None = None
+        self.shape = (n, a, k)
+        self.ring = 0
+        self.counts = torch.zeros(
+            4, dtype=torch.long, device=device
+        )  # emitted, delivered, lost, overflow
+
+
+class DelayChannel(SeededTransform):
+    """Inject per-stream communication delay and packet loss into the communicated blocks.
+
+    Args:
+        layout: the task's :class:`~torchrl_delay.layouts.ObservationLayout` (or one
+            :class:`~torchrl_delay.layouts.GroupLayout`). Groups absent from it pass through untouched.
+        delay: a :class:`~torchrl_delay.channel.models.DelayModel`, or a mapping group → model.
+            Defaults to ``FixedDelay(0)`` (no delay).
+        loss: a :class:`~torchrl_delay.channel.models.LossModel`, or a mapping group → model.
+        max_delay: size of the delay buffer minus one. Defaults to the delay model's largest value;
+            required for unbounded models (Poisson, untruncated Normal), whose tail above it is lost.
+        fifo: keep packet order per stream (default). ``False`` lets a packet overtake older ones.
+        period: emit each block every ``period`` steps (int, one int per block, or a mapping group →
+            ints), with a random per-env phase.
+        keys: names of the written entries (:class:`ChannelKeys`).
+        seed: seed of the channel's generator (``env.set_seed`` re-seeds it).
+
+    See the module docstring for the exact semantics and outputs.
+    """
+
+    seed_salt = 0x0DE1A7
+
+    def __init__(
+        self,
+        layout: ObservationLayout | GroupLayout,
+        delay: DelayModel | Mapping[str, DelayModel] | None = None,
+        loss: LossModel | Mapping[str, LossModel] | None = None,
+        *,
+        max_delay: int | None = None,
+        fifo: bool = True,
+        period: int | Sequence[int] | Mapping[str, Sequence[int]] = 1,
+        keys: ChannelKeys | None = None,
+        seed: int | None = None,
+    ) -> None:
+        if isinstance(layout, GroupLayout):
+            layout = ObservationLayout("custom", (layout,))
+        groups = list(layout.groups)
+        in_keys = [g.obs_key for g in groups]
+        super().__init__(in_keys=in_keys, out_keys=in_keys, seed=seed)
+        self.layout = layout
+        self.keys = keys or ChannelKeys()
+        self.fifo = bool(fifo)
+        delay = FixedDelay(0) if delay is None else delay
+        loss = NoLoss() if loss is None else loss
+        self._delay = {g.group: self._per_group(delay, g.group, "delay") for g in groups}
+        self._loss = {g.group: self._per_group(loss, g.group, "loss") for g in groups}
+        for g in groups:
+            if not isinstance(self._delay[g.group], DelayModel):
+                raise TypeError(
+                    f"delay for group {g.group!r} must be a DelayModel, got {self._delay[g.group]!r}."
+                )
+            if not isinstance(self._loss[g.group], LossModel):
+                raise TypeError(
+                    f"loss for group {g.group!r} must be a LossModel, got {self._loss[g.group]!r}."
+                )
+        self.max_delay = self._resolve_max_delay(max_delay)
+        self._period = {}
+        for g in groups:
+            p = period[g.group] if isinstance(period, Mapping) else period
+            p = torch.as_tensor(p, dtype=torch.long).expand(g.n_blocks).clone()
+            if (p < 1).any():
+                raise ValueError(
+                    f"period must be >= 1 for every block, got {p.tolist()} for group {g.group!r}."
+                )
+            self._period[g.group] = p
+        self._state: dict[str | None, _GroupState] = {}
+
+    # ------------------------------------------------------------------ configuration
+    @staticmethod
+    def _per_group(value, group, what):
+        if isinstance(value, Mapping):
+            if group not in value:
+                raise KeyError(
+                    f"No {what} model for group {group!r}; the mapping has {list(value)}."
+                )
+            return value[group]
+        return value
+
+    def _resolve_max_delay(self, max_delay: int | None) -> int:
+        his = []
+        for group, model in self._delay.items():
+            lo, hi = model.support_bounds()
+            if max_delay is not None and lo > max_delay:
+                raise ValueError(
+                    f"Delay model {model!r} (group {group!r}) never goes below {lo} steps but max_delay="
+                    f"{max_delay}: every packet would be lost. Raise max_delay to at least {hi or lo}."
+                )
+            if max_delay is not None and hi is not None and hi > max_delay:
+                raise ValueError(
+                    f"Delay model {model!r} (group {group!r}) reaches {hi} steps, beyond the buffer "
+                    f"(max_delay={max_delay}). Raise max_delay to {hi} or bound the model."
+                )
+            if hi is None and max_delay is None:
+                raise ValueError(
+                    f"Delay model {model!r} (group {group!r}) is unbounded: pass max_delay=... (its tail "
+                    f"above max_delay is counted as lost)."
+                )
+            his.append(hi)
+        if max_delay is None:
+            max_delay = max(h for h in his if h is not None)
+        if max_delay < 0:
+            raise ValueError(f"max_delay must be >= 0, got {max_delay}.")
+        return int(max_delay)
+
+    @property
+    def n_slots(self) -> int:
+        """Packets that can arrive in one step on one stream (``max_delay + 1``)."""
+        return self.max_delay + 1
+
+    def _groups(self):
+        return self.layout.groups
+
+    # ------------------------------------------------------------------ specs
+    def set_container(self, container) -> None:
+        super().set_container(container)
+        # Fail at construction, not at the first reset, when the layout does not fit the env.
+        try:
+            parent = self.parent
+        except AttributeError:
+            parent = None
+        if parent is not None:
+            self.layout.validate(parent.observation_spec)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        self.layout.validate(observation_spec)
+        for g in self._groups():
+            obs_spec = observation_spec[g.obs_key]
+            # Leading dims of one agent's vector: [*B, A] for a group, [*B] for a single-agent env.
+            lead = tuple(obs_spec.shape[:-1])
+            k, c, m = g.n_blocks, g.comm_dim, self.n_slots
+            dev = obs_spec.device
+            if g.key(self.keys.true_observation) not in observation_spec.keys(True):
+                observation_spec[g.key(self.keys.true_observation)] = obs_spec.clone()
+            observation_spec[g.key(self.keys.block_age)] = Unbounded(
+                shape=(*lead, k), dtype=torch.long, device=dev
+            )
+            observation_spec[g.key(self.keys.packets)] = Composite(
+                value=Unbounded(shape=(*lead, m, c), dtype=obs_spec.dtype, device=dev),
+                stamp=Unbounded(shape=(*lead, m, k), dtype=torch.long, device=dev),
+                age=Unbounded(shape=(*lead, m, k), dtype=torch.long, device=dev),
+                mask=Binary(shape=(*lead, m, k), dtype=torch.bool, device=dev),
+                shape=lead,
+                device=dev,
+            )
+            observation_spec[g.key(self.keys.step)] = Unbounded(
+                shape=(*lead, 1), dtype=torch.long, device=dev
+            )
+        return observation_spec
+
+    # ------------------------------------------------------------------ state helpers
+    def _flat_obs(self, g: GroupLayout, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Size]:
+        """``[*B, A, F]`` (or ``[*B, F]``) → ``[N, A, F]`` and the original leading shape."""
+        if g.n_agents is None:
+            lead = obs.shape[:-1]
+            return obs.reshape(-1, 1, obs.shape[-1]), lead
+        lead = obs.shape[:-2]
+        return obs.reshape(-1, obs.shape[-2], obs.shape[-1]), lead
+
+    def _unflat(self, g: GroupLayout, x: torch.Tensor, lead: torch.Size) -> torch.Tensor:
+        """``[N, A, ...]`` → ``[*B, A, ...]`` (``[*B, ...]`` for single-agent envs)."""
+        if g.n_agents is None:
+            return x.reshape(*lead, *x.shape[2:])
+        return x.reshape(*lead, *x.shape[1:])
+
+    def _reset_keys(self) -> list[NestedKey]:
+        parent = self.parent
+        return list(parent.reset_keys) if parent is not None else ["_reset"]
+
+    # ------------------------------------------------------------------ reset
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        for g in self._groups():
+            obs = tensordict_reset.get(g.obs_key, None)
+            if obs is None:
+                raise LayoutError(f"DelayChannel: the reset data has no {g.obs_key!r}.")
+            flat, lead = self._flat_obs(g, obs)
+            n, a = flat.shape[:2]
+            st = self._state.get(g.group)
+            if st is None or st.shape[:2] != (n, a) or st.hist_raw.device != flat.device:
+                st = _GroupState(g, n, a, self.max_delay, flat.device, flat.dtype)
+                st.delay_state = self._delay[g.group].init_state(st.shape, flat.device)
+                st.loss_state = self._loss[g.group].init_state(st.shape, flat.device)
+                self._state[g.group] = st
+                mask = torch.ones(n, dtype=torch.bool, device=flat.device)
+            else:
+                mask = env_reset_mask(tensordict, self._reset_keys(), n, flat.device)
+            self._reset_streams(g, st, flat, mask)
+            self._write(
+                g, st, tensordict_reset, obs, flat, lead, *self._reset_packets(g, st, flat, mask)
+            )
+        return tensordict_reset
+
+    def _reset_streams(
+        self, g: GroupLayout, st: _GroupState, flat: torch.Tensor, mask: torch.Tensor
+    ) -> None:
+        m3 = mask.view(-1, 1, 1)
+        raw = flat.index_select(-1, g.comm_index.to(flat.device))
+        st.shown_raw = torch.where(m3, raw, st.shown_raw)
+        st.shown_stamp = st.shown_stamp.masked_fill(m3, 0)
+        st.pending = st.pending.masked_fill(mask.view(-1, 1, 1, 1), False)
+        st.last_arrival = st.last_arrival.masked_fill(m3, 0)
+        st.step = st.step.masked_fill(mask, 0)
+        gen = self.generator(flat.device)
+        period = self._period[g.group].to(flat.device)
+        phase = (torch.rand(st.phase.shape, generator=gen, device=flat.device) * period).long()
+        st.phase = torch.where(m3, phase, st.phase)
+        fresh_d = self._delay[g.group].init_state(st.shape, flat.device)
+        fresh_l = self._loss[g.group].init_state(st.shape, flat.device)
+        st.delay_state = torch.where(m3, fresh_d, st.delay_state)
+        st.loss_state = torch.where(m3, fresh_l, st.loss_state)
+
+    def _reset_packets(self, g, st, flat, mask):
+        """At reset the reset observation is the single packet received (stamp 0) on every stream."""
+        n, a = flat.shape[:2]
+        k, c, m = g.n_blocks, g.comm_dim, self.n_slots
+        value = flat.new_zeros(n, a, m, c)
+        value[:, :, 0] = g.to_absolute(flat)
+        stamp = torch.zeros(n, a, m, k, dtype=torch.long, device=flat.device)
+        pmask = torch.zeros(n, a, m, k, dtype=torch.bool, device=flat.device)
+        pmask[:, :, 0] = True
+        pmask = pmask & mask.view(-1, 1, 1, 1)
+        value = value * pmask[..., g.comm_block.to(flat.device)].to(value.dtype)
+        return value, stamp, pmask
+
+    # ------------------------------------------------------------------ step
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        for g in self._groups():
+            st = self._state.get(g.group)
+            if st is None:
+                raise RuntimeError(
+                    "DelayChannel: step called before reset; call env.reset() first."
+                )
+            obs = next_tensordict.get(g.obs_key)
+            flat, lead = self._flat_obs(g, obs)
+            if flat.shape[:2] != st.shape[:2]:
+                raise RuntimeError(
+                    f"DelayChannel: batch changed from {st.shape[:2]} to {tuple(flat.shape[:2])} without a reset."
+                )
+            self._write(g, st, next_tensordict, obs, flat, lead, *self._advance(g, st, flat))
+        return next_tensordict
+
+    def _advance(self, g: GroupLayout, st: _GroupState, flat: torch.Tensor):
+        """One control step of every stream of group ``g``; returns this step's packets."""
+        dev = flat.device
+        n, a, k = st.shape
+        L = self.n_slots
+        gen = self.generator(dev)
+        comm_index = g.comm_index.to(dev)
+        comm_block = g.comm_block.to(dev)
+
+        st.step = st.step + 1
+        t = st.step  # [N]
+        # 1. record this step in the ring (one global slot for all envs)
+        st.ring = (st.ring + 1) % L  # one global ring pointer for all envs of the group
+        slot = st.ring
+        st.hist_raw[:, :, slot] = flat.index_select(-1, comm_index)
+        st.hist_abs[:, :, slot] = g.to_absolute(flat)
+        st.slot_stamp[:, slot] = t
+
+        # 2. emit: period, loss, delay
+        period = self._period[g.group].to(dev)
+        emitted = ((t.view(-1, 1, 1) + st.phase) % period == 0).expand(n, a, k)
+        delay_model = self._delay[g.group]
+        tau, st.delay_state = delay_model.sample(st.delay_state, t, gen, max_delay=self.max_delay)
+        lost, st.loss_state = self._loss[g.group].sample(st.loss_state, t, gen)
+        overflow = tau > self.max_delay
+        sent = emitted & ~lost & ~overflow
+        st.counts += torch.stack(
+            [
+                emitted.sum(),
+                torch.zeros((), dtype=torch.long, device=dev),
+                (emitted & lost).sum(),
+                (emitted & ~lost & overflow).sum(),
+            ]
+        )
+        st.pending[..., slot] = sent
+        t3 = t.view(-1, 1, 1)
+        if delay_model.receiver_side:
+            # Release every pending packet stamped at or before t - tau (tau is the shown age).
+            release = (t3 - tau).unsqueeze(-1)
+            due = st.pending & (st.slot_stamp.view(n, 1, 1, L) <= release)
+        else:
+            arrival = t3 + tau
+            if self.fifo:
+                arrival = torch.maximum(arrival, st.last_arrival)
+                st.last_arrival = torch.where(sent, arrival, st.last_arrival)
+            st.arrival[..., slot] = arrival
+            due = st.pending & (st.arrival <= t3.unsqueeze(-1))
+        st.pending = st.pending & ~due
+        st.counts[1] += due.sum()
+
+        # 3. order this step's arrivals by stamp: slots oldest-first are (slot+1, ..., slot+L) mod L
+        perm = (torch.arange(1, L + 1, device=dev) + slot) % L
+        due_sorted = due[..., perm]  # [N, A, K, L], oldest stamp first
+        order = torch.argsort((~due_sorted).to(torch.uint8), dim=-1, stable=True)
+        pslot = perm[order]  # ring slot of the m-th arrival, [N, A, K, M]
+        pmask = torch.gather(due_sorted, -1, order)  # [N, A, K, M]
+        stamp = st.slot_stamp.gather(1, pslot.reshape(n, -1)).view(n, a, k, L)
+
+        # 4. the shown view: the newest-stamped packet received so far
+        count = due_sorted.sum(-1)  # [N, A, K]
+        newest_pos = (count - 1).clamp_min(0).unsqueeze(-1)
+        newest_slot = pslot.gather(-1, newest_pos).squeeze(-1)
+        newest_stamp = stamp.gather(-1, newest_pos).squeeze(-1)
+        update = (count > 0) & (newest_stamp > st.shown_stamp)
+        st.shown_stamp = torch.where(update, newest_stamp, st.shown_stamp)
+        feat_slot = newest_slot.index_select(-1, comm_block)  # [N, A, C]
+        fresh = st.hist_raw.gather(2, feat_slot.unsqueeze(2)).squeeze(2)
+        st.shown_raw = torch.where(update.index_select(-1, comm_block), fresh, st.shown_raw)
+
+        # 5. packet values, feature-wise: block k's features take the ring slot of its m-th arrival
+        feat_pslot = pslot.index_select(2, comm_block).transpose(2, 3)  # [N, A, M, C]
+        value = st.hist_abs.gather(2, feat_pslot)
+        pmask_mk = pmask.transpose(2, 3)  # [N, A, M, K]
+        value = value * pmask_mk.index_select(-1, comm_block).to(value.dtype)
+        stamp_mk = (stamp.transpose(2, 3)) * pmask_mk
+        return value, stamp_mk, pmask_mk
+
+    def _write(self, g, st, td, obs, flat, lead, value, stamp, pmask) -> None:
+        dev = flat.device
+        comm_index = g.comm_index.to(dev)
+        view = flat.clone()
+        view[..., comm_index] = st.shown_raw
+        age = st.step.view(-1, 1, 1) - st.shown_stamp
+        truth_key = g.key(self.keys.true_observation)
+        if truth_key not in td.keys(True):
+            td.set(truth_key, obs.clone())
+        td.set(g.obs_key, self._unflat(g, view, lead))
+        td.set(g.key(self.keys.block_age), self._unflat(g, age, lead))
+        pk = g.key(self.keys.packets)
+        td.set((*_as_tuple(pk), "value"), self._unflat(g, value, lead))
+        td.set((*_as_tuple(pk), "stamp"), self._unflat(g, stamp, lead))
+        td.set(
+            (*_as_tuple(pk), "age"),
+            self._unflat(g, (st.step.view(-1, 1, 1, 1) - stamp) * pmask, lead),
+        )
+        td.set((*_as_tuple(pk), "mask"), self._unflat(g, pmask, lead))
+        step = (
+            st.step.view(-1, 1).expand(-1, flat.shape[1]).unsqueeze(-1)
+            if g.n_agents is not None
+            else st.step.view(-1, 1, 1)
+        )
+        td.set(g.key(self.keys.step), self._unflat(g, step, lead))
+
+    # ------------------------------------------------------------------ misc
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        raise RuntimeError(
+            "DelayChannel is stateful and only runs inside an env (TransformedEnv): it delays a stream of "
+            "steps, not a single tensordict."
+        )
+
+    forward = _call
+
+    def statistics(self) -> dict[str, dict[str, int]]:
+        """Cumulative packet counts per group: emitted, delivered, lost (loss model), overflow (> max_delay)."""
+        out = {}
+        for group, st in self._state.items():
+            e, d, lost, over = st.counts.tolist()
+            out[str(group)] = {"emitted": e, "delivered": d, "lost": lost, "overflow": over}
+        return out
+
+    def __repr__(self) -> str:
+        models = {str(k): repr(v) for k, v in self._delay.items()}
+        losses = {str(k): repr(v) for k, v in self._loss.items()}
+        return (
+            f"{type(self).__name__}(task={self.layout.task!r}, delay={models}, loss={losses}, "
+            f"max_delay={self.max_delay}, fifo={self.fifo})"
+        )
+
+
+def _as_tuple(key: NestedKey) -> tuple[str, ...]:
+    return (key,) if isinstance(key, str) else tuple(key)

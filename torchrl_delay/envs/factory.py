@@ -1,0 +1,247 @@
+"""One entry point for the six benchmark tasks: ``make_env("mpe/simple_spread_v3", num_envs=4)``.
+
+:func:`make_env` returns the *delay-free* base env exactly as the policy sees it (including any
+transform the task needs, e.g. :class:`~torchrl_delay.envs.transforms.ShareAgentFeatures` for
+``vmas/buzz_wire``); the delay channel is added on top of it elsewhere. :func:`task_layout` returns the
+matching :class:`~torchrl_delay.layouts.ObservationLayout`, built with the size options the env was
+built with.
+
+========================  =============================================  =====================  ======
+task                      backend                                        groups (agents x obs)  action
+========================  =============================================  =====================  ======
+``vmas/balance``          ``VmasEnv("balance")``                         agents 3 x 16          cont 2
+``vmas/buzz_wire``        ``VmasEnv("buzz_wire")`` + ShareAgentFeatures  agents 2 x 10          cont 2
+``mpe/simple_spread_v3``  mpe2 ``simple_spread`` via PettingZooWrapper   agent 3 x 18           disc 5
+``mpe/simple_tag_v3``     mpe2 ``simple_tag`` via PettingZooWrapper      adversary 3 x 16,      disc 5
+                                                                         agent 1 x 14
+``mamujoco/Walker2d-2x3`` gymnasium-robotics ``mamujoco_v1`` (obsk=1)    agent 2 x 12           cont 3
+``mamujoco/Reacher-2x1``  gymnasium-robotics ``mamujoco_v1`` (obsk=1)    agent_0 1 x 7,         cont 1
+                                                                         agent_1 1 x 10
+========================  =============================================  =====================  ======
+
+Batching: VMAS is natively vectorised, so ``num_envs`` is its batch size (batch ``[num_envs]``, also
+for ``num_envs=1``) and ``parallel`` is ignored. PettingZoo tasks are single instances: ``num_envs=1``
+gives the bare :class:`~torchrl.envs.libs.pettingzoo.PettingZooWrapper` (batch ``[]``), ``num_envs > 1``
+a :class:`~torchrl.envs.SerialEnv` (or :class:`~torchrl.envs.ParallelEnv` with ``parallel=True``) of
+``num_envs`` instances, seeded distinctly through ``set_seed(seed)``.
+
+Notes:
+
+* mpe2 >= 1.2 ships ``simple_spread_v4``/``simple_tag_v4`` only. They differ from v3 only when
+  ``terminate_on_success=True`` (v4 reports success on the last cycle as termination); with the default
+  ``False`` they are the v3 tasks, so the ``*_v3`` names use the v3 module if present, else v4.
+* MaMuJoCo's step infos crash ``PettingZooWrapper`` and its observations are ``float64``: the parallel
+  env is first wrapped in :class:`~torchrl_delay.envs.pettingzoo_utils.DropInfosFloat32`.
+* Reacher's agents have different observation sizes (7 and 10) and cannot be stacked in one group, so it
+  uses ``MarlGroupMapType.ONE_GROUP_PER_AGENT`` (groups ``"agent_0"``, ``"agent_1"``, one agent each).
+  Walker2d's two legs both see 12 features and share the default group ``"agent"``.
+* Episode length: ``max_steps`` (or ``max_episode_steps``) sets it for every task (VMAS ``max_steps``,
+  MPE ``max_cycles``, default 25; MaMuJoCo the Gymnasium time limit, default 1000 Walker2d, 50 Reacher).
+
+Example:
+    >>> from torchrl.envs.utils import check_env_specs
+    >>> from torchrl_delay.envs import make_env, task_layout
+    >>> env = make_env("vmas/balance", num_envs=2, seed=0)
+    >>> check_env_specs(env)
+    >>> task_layout("vmas/balance").validate(env.observation_spec)
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+
+from torchrl.envs import EnvBase, ParallelEnv, SerialEnv, TransformedEnv
+
+from torchrl_delay.envs.transforms import ShareAgentFeatures
+from torchrl_delay.layouts import ObservationLayout, get_layout
+from torchrl_delay.layouts.vmas import BUZZ_WIRE_SHARED_FEATURES
+
+__all__ = ["TASKS", "make_env", "task_layout"]
+
+TASKS: tuple[str, ...] = (
+    "vmas/balance",
+    "vmas/buzz_wire",
+    "mpe/simple_spread_v3",
+    "mpe/simple_tag_v3",
+    "mamujoco/Walker2d-2x3",
+    "mamujoco/Reacher-2x1",
+)
+
+#: Env kwargs of each task that change the observation layout (passed on to the layout factory).
+_LAYOUT_KWARGS: dict[str, tuple[str, ...]] = {
+    "vmas/balance": ("n_agents",),
+    "vmas/buzz_wire": (),
+    "mpe/simple_spread_v3": ("N",),
+    "mpe/simple_tag_v3": ("num_good", "num_adversaries", "num_obstacles"),
+    "mamujoco/Walker2d-2x3": (),
+    "mamujoco/Reacher-2x1": (),
+}
+
+#: Env kwargs the layouts do not support: nearest-first observation slots change who is in which slot.
+_NO_LAYOUT_KWARGS: dict[str, tuple[str, ...]] = {
+    "mpe/simple_spread_v3": ("num_agent_neighbors", "num_landmark_neighbors", "radius"),
+    "mpe/simple_tag_v3": ("num_agent_neighbors", "num_landmark_neighbors", "radius"),
+}
+
+
+def _check_task(task: str) -> None:
+    if task not in TASKS:
+        raise ValueError(f"Unknown task {task!r}. Known tasks: {', '.join(TASKS)}.")
+
+
+def _episode_length(task_kwargs: dict, name: str) -> dict:
+    """Map the ``max_steps``/``max_episode_steps`` aliases onto the backend's own kwarg ``name``."""
+    kwargs = dict(task_kwargs)
+    aliases = [k for k in ("max_steps", "max_episode_steps") if k in kwargs and k != name]
+    if len(aliases) + (name in kwargs) > 1:
+        raise ValueError(f"Give the episode length once; got {[*aliases, name]}.")
+    for k in aliases:
+        kwargs[name] = kwargs.pop(k)
+    return kwargs
+
+
+# ---------------------------------------------------------------------------------------- VMAS
+def _make_vmas(scenario: str, num_envs: int, device, seed: int | None, **kwargs) -> EnvBase:
+    from torchrl.envs.libs.vmas import VmasEnv
+
+    kwargs = _episode_length(kwargs, "max_steps")
+    kwargs.setdefault("continuous_actions", True)
+    env = VmasEnv(scenario=scenario, num_envs=num_envs, device=device, seed=seed, **kwargs)
+    if scenario == "buzz_wire":
+        env = TransformedEnv(
+            env, ShareAgentFeatures(group="agents", features=BUZZ_WIRE_SHARED_FEATURES)
+        )
+    return env
+
+
+# ---------------------------------------------------------------------------------- PettingZoo
+def _mpe_module(name: str):
+    """``mpe2.<name>_v3`` if this mpe2 has it, else ``mpe2.<name>_v4`` (same task by default)."""
+    try:
+        return importlib.import_module(f"mpe2.{name}_v3")
+    except ModuleNotFoundError as err:
+        if err.name == "mpe2":
+            raise ImportError(
+                "MPE tasks need the `mpe2` package: pip install 'torchrl_delay[mpe]'."
+            ) from err
+        return importlib.import_module(f"mpe2.{name}_v4")
+
+
+def _make_mpe_single(name: str, device, seed: int | None, **kwargs) -> EnvBase:
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+
+    kwargs = _episode_length(kwargs, "max_cycles")
+    kwargs.setdefault("max_cycles", 25)
+    kwargs.setdefault("continuous_actions", False)
+    pz_env = _mpe_module(name).parallel_env(**kwargs)
+    return PettingZooWrapper(
+        env=pz_env,
+        categorical_actions=True,
+        use_mask=False,
+        seed=seed,
+        device=device,
+    )
+
+
+def _make_mamujoco_single(
+    scenario: str, agent_conf: str, device, seed: int | None, **kwargs
+) -> EnvBase:
+    try:
+        from gymnasium_robotics import mamujoco_v1
+    except ImportError as err:
+        raise ImportError(
+            "MaMuJoCo tasks need `gymnasium-robotics` and `mujoco`: "
+            "pip install 'torchrl_delay[mamujoco]'."
+        ) from err
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+    from torchrl.envs.utils import MarlGroupMapType
+
+    from torchrl_delay.envs.pettingzoo_utils import DropInfosFloat32
+
+    kwargs = _episode_length(kwargs, "max_episode_steps")
+    kwargs.setdefault("agent_obsk", 1)
+    pz_env = DropInfosFloat32(mamujoco_v1.parallel_env(scenario, agent_conf, **kwargs))
+    # Reacher's agents see 7 and 10 features: they cannot share a (stacked) group.
+    group_map = MarlGroupMapType.ONE_GROUP_PER_AGENT if scenario == "Reacher" else None
+    return PettingZooWrapper(
+        env=pz_env,
+        group_map=group_map,
+        categorical_actions=True,
+        use_mask=False,
+        seed=seed,
+        device=device,
+    )
+
+
+def _batched(factory, num_envs: int, device, seed: int | None, parallel: bool) -> EnvBase:
+    """One instance (``num_envs == 1``) or a Serial/ParallelEnv of ``num_envs`` seeded instances."""
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}.")
+    if num_envs == 1:
+        return factory(device=device, seed=seed)
+    cls = ParallelEnv if parallel else SerialEnv
+    env = cls(num_envs, functools.partial(factory, device=device, seed=None), device=device)
+    if seed is not None:
+        env.set_seed(seed)
+    return env
+
+
+# --------------------------------------------------------------------------------- public API
+def make_env(
+    task: str,
+    num_envs: int = 1,
+    device="cpu",
+    seed: int | None = None,
+    parallel: bool = False,
+    **task_kwargs,
+) -> EnvBase:
+    """Build the delay-free base env of ``task`` (one of :data:`TASKS`).
+
+    Args:
+        task: ``"vmas/balance"``, ``"vmas/buzz_wire"``, ``"mpe/simple_spread_v3"``,
+            ``"mpe/simple_tag_v3"``, ``"mamujoco/Walker2d-2x3"`` or ``"mamujoco/Reacher-2x1"``.
+        num_envs: number of environments (VMAS batch size, or number of PettingZoo instances).
+        device: the env's device.
+        seed: the seed; PettingZoo instances of a batched env get distinct seeds via ``set_seed``.
+        parallel: PettingZoo tasks with ``num_envs > 1``: a ``ParallelEnv`` instead of a ``SerialEnv``
+            (ignored by VMAS, which is vectorised).
+        **task_kwargs: passed to the scenario (``n_agents`` for balance, ``N`` for spread,
+            ``num_adversaries``/``num_good``/``num_obstacles`` for tag, ...); ``max_steps`` (alias
+            ``max_episode_steps``) sets the episode length for every task.
+
+    Raises:
+        ValueError: for an unknown task (the message lists the known ones).
+    """
+    _check_task(task)
+    family, name = task.split("/", 1)
+    if family == "vmas":
+        return _make_vmas(name, num_envs, device, seed, **task_kwargs)
+    if family == "mpe":
+        factory = functools.partial(_make_mpe_single, name.rsplit("_v", 1)[0], **task_kwargs)
+    else:
+        scenario, agent_conf = name.split("-", 1)
+        factory = functools.partial(_make_mamujoco_single, scenario, agent_conf, **task_kwargs)
+    return _batched(factory, num_envs, device, seed, parallel)
+
+
+def task_layout(task: str, **task_kwargs) -> ObservationLayout:
+    """The layout of ``task`` for an env built with ``make_env(task, **task_kwargs)``.
+
+    Only the kwargs that change the observation (numbers of agents/landmarks) are passed on to
+    :func:`~torchrl_delay.layouts.get_layout`; the others (episode length, rewards) are ignored.
+
+    Example:
+        >>> from torchrl_delay.envs import task_layout
+        >>> task_layout("mpe/simple_spread_v3", N=4, max_cycles=50)["agent"].obs_dim
+        24
+    """
+    _check_task(task)
+    unsupported = [k for k in _NO_LAYOUT_KWARGS.get(task, ()) if task_kwargs.get(k) is not None]
+    if unsupported:
+        raise ValueError(
+            f"The {task!r} layout assumes full observability (fixed entity slots); "
+            f"{unsupported} reorder the observation slots nearest-first and are not supported."
+        )
+    kwargs = {k: task_kwargs[k] for k in _LAYOUT_KWARGS[task] if k in task_kwargs}
+    return get_layout(task, **kwargs)
