@@ -30,6 +30,7 @@ class CountingMarlEnv(EnvBase):
         a = 1 if n_agents is None else n_agents
         self.offset = torch.zeros(a, obs_dim)
         self.t = torch.zeros(batch, dtype=torch.long)
+        self.received_actions: list[torch.Tensor] = []  # what the env executed, step by step
         if n_agents is None:
             self.observation_spec = Composite(
                 observation=Unbounded((batch, obs_dim)), shape=(batch,)
@@ -92,6 +93,8 @@ class CountingMarlEnv(EnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        key = "action" if self.n_agents is None else ("agents", "action")
+        self.received_actions.append(tensordict.get(key).clone())
         self.t = self.t + 1
         done = torch.rand(self.batch_size[0], generator=self._gen) < self.done_prob
         return self._pack(done)

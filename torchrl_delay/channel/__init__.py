@@ -17,6 +17,7 @@ from torchrl_delay.channel.models import (
     TruncatedNormalDelay,
     UniformDelay,
 )
+from torchrl_delay.channel.noise import ObservationNoise, feature_scale
 from torchrl_delay.channel.transform import ChannelKeys, DelayChannel
 
 __all__ = [
@@ -31,10 +32,12 @@ __all__ = [
     "HoldDelay",
     "LossModel",
     "NoLoss",
+    "ObservationNoise",
     "PoissonDelay",
     "RDCUniformDelay",
     "ScheduledDelay",
     "StreamProcess",
     "TruncatedNormalDelay",
     "UniformDelay",
+    "feature_scale",
 ]

@@ -7,6 +7,6 @@ Example:
 """
 
 from torchrl_delay.envs.factory import TASKS, make_env, task_layout
-from torchrl_delay.envs.transforms import ShareAgentFeatures
+from torchrl_delay.envs.transforms import ActionSmoothing, ShareAgentFeatures
 
-__all__ = ["TASKS", "ShareAgentFeatures", "make_env", "task_layout"]
+__all__ = ["TASKS", "ActionSmoothing", "ShareAgentFeatures", "make_env", "task_layout"]

@@ -13,7 +13,9 @@ from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _set_missing_tolerance
 
-__all__ = ["ShareAgentFeatures", "others_index"]
+from torchrl_delay._utils import env_reset_mask
+
+__all__ = ["ActionSmoothing", "ShareAgentFeatures", "others_index"]
 
 
 def others_index(n_agents: int, device: torch.device | str | None = None) -> torch.Tensor:
@@ -132,3 +134,81 @@ class ShareAgentFeatures(Transform):
             f"{type(self).__name__}(group={self.group!r}, features={self.features}, "
             f"obs_key={self.obs_key!r})"
         )
+
+
+class ActionSmoothing(Transform):
+    """Execute an exponential moving average of the policy's actions: ``u_t = α u_{t-1} + (1 - α) a_t``.
+
+    The MuJoCo tasks need it so that a world model learns the dynamics rather than high-frequency
+    control jitter (the paper's actuation smoothing). It is an *inverse* transform: the env executes
+    ``u_t`` while the rollout keeps the policy's own ``a_t`` (so PPO log-probabilities stay correct).
+    At an episode start the first action passes unchanged (``u_0 = a_0``); a partial reset restarts only
+    the environments asked. State lives on the transform, one row per environment.
+
+    Args:
+        action_keys: the action entries to smooth (e.g. ``[("agent", "action")]``).
+        alpha: the EMA factor in ``[0, 1)``; ``0`` disables smoothing.
+
+    Example:
+        >>> import torch
+        >>> from torchrl.envs import TransformedEnv
+        >>> from torchrl.envs.libs.vmas import VmasEnv
+        >>> from torchrl_delay.envs.transforms import ActionSmoothing
+        >>> env = TransformedEnv(
+        ...     VmasEnv("balance", num_envs=2, continuous_actions=True, seed=0),
+        ...     ActionSmoothing([("agents", "action")], alpha=0.5),
+        ... )
+        >>> td = env.reset()
+        >>> td["agents", "action"] = torch.ones(2, 3, 2)
+        >>> _ = env.step(td)
+        >>> td["agents", "action"] = torch.zeros(2, 3, 2)
+        >>> env.transform.smooth(td.clone())["agents", "action"][0, 0].tolist()
+        [0.5, 0.5]
+    """
+
+    def __init__(self, action_keys: list[NestedKey], alpha: float = 0.5) -> None:
+        if not 0.0 <= alpha < 1.0:
+            raise ValueError(f"alpha must be in [0, 1), got {alpha}.")
+        action_keys = list(action_keys)
+        super().__init__(in_keys=[], out_keys=[], in_keys_inv=action_keys, out_keys_inv=action_keys)
+        self.alpha = float(alpha)
+        self._previous: dict = {}
+        self._fresh: torch.Tensor | None = None
+        self._batch_dims = 0
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        n = int(tensordict_reset.batch_size.numel())
+        self._batch_dims = tensordict_reset.batch_dims
+        keys = list(self.parent.reset_keys) if self.parent is not None else ["_reset"]
+        mask = env_reset_mask(tensordict, keys, n, tensordict_reset.device or "cpu")
+        if self._fresh is None or self._fresh.shape[0] != n:
+            self._fresh = torch.ones(n, dtype=torch.bool, device=mask.device)
+        self._fresh = self._fresh | mask
+        return tensordict_reset
+
+    def smooth(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Replace each action by its running average (what the env executes) and advance the state."""
+        if self._fresh is None:
+            raise RuntimeError("ActionSmoothing: reset the env before stepping it.")
+        fresh = self._fresh
+        for key in self.in_keys_inv:
+            action = tensordict.get(key)
+            flat = action.reshape(fresh.shape[0], -1)
+            prev = self._previous.get(key)
+            if prev is None or prev.shape != flat.shape:
+                prev = flat
+            mixed = torch.where(
+                fresh.unsqueeze(-1), flat, self.alpha * prev + (1 - self.alpha) * flat
+            )
+            self._previous[key] = mixed
+            tensordict.set(key, mixed.reshape(action.shape))
+        self._fresh = torch.zeros_like(fresh)
+        return tensordict
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self.smooth(tensordict)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(keys={self.in_keys_inv}, alpha={self.alpha})"
