@@ -61,6 +61,19 @@ class ScriptedLoss(LossModel):
         return lost, state
 
 
+def arrivals(packets, k: int, features: list[int]) -> list[tuple[int, list[float]]]:
+    """(stamp, value) of block k's packets that arrived at one step, in slot (stamp) order.
+
+    ``packets`` is one step of one receiver: ``value [M, C]``, ``stamp``/``mask`` ``[M, K]``.
+    """
+    mask = packets["mask"][:, k]
+    return [
+        (int(packets["stamp"][m, k]), packets["value"][m, features].tolist())
+        for m in range(mask.shape[0])
+        if mask[m]
+    ]
+
+
 def make_env(delay=None, loss=None, batch=3, done_prob=0.0, seed=0, **kw):
     base = CountingMarlEnv(batch=batch, n_agents=2, obs_dim=4, done_prob=done_prob, seed=seed)
     return TransformedEnv(base, DelayChannel(LAYOUT, delay, loss, **kw))
@@ -116,10 +129,10 @@ def test_relative_block_packets_in_absolute_frame_and_view_in_observed_frame():
     env = TransformedEnv(base, DelayChannel(LAYOUT, FixedDelay(2)))
     td = rollout(env, 6)
     packets = td["next", "agents", "packets"]
-    stamp = packets["stamp"][..., 0, 1]  # first arrival of block b
-    assert packets["mask"][:, 2:, :, 0, 1].all()
-    # absolute = anchor(s) + rel(s) = s + (s + 5)
-    assert torch.equal(packets["value"][:, 2:, :, 0, 1], (2 * stamp[:, 2:] + 5).float())
+    for b, i, a in [(0, 2, 0), (1, 5, 1)]:
+        # one arrival per step with a fixed delay: stamp t - 2, absolute = anchor(s) + rel(s) = 2s + 5
+        (stamp, value), = arrivals(packets[b, i, a], 1, [1])
+        assert stamp == i + 1 - 2 and value == [2.0 * stamp + 5]
     # the view keeps the relative value as observed at its stamp (RDC semantics)
     t = td["next", "agents", "step"][..., 0]
     assert torch.equal(
@@ -136,10 +149,9 @@ def test_fifo_keeps_order_and_several_packets_arrive_in_one_step():
     td = rollout(env, T)
     mask = td["next", "agents", "packets", "mask"][0, :, 0, :, 0]  # [T, M]
     assert mask.sum(-1).tolist() == [0, 0, 0, 0, 5]
-    stamps = td["next", "agents", "packets", "stamp"][0, -1, 0, :, 0]
-    assert stamps.tolist() == [1, 2, 3, 4, 5]  # timestamp order
-    values = td["next", "agents", "packets", "value"][0, -1, 0, :, 0]
-    assert values.tolist() == [1.0, 2.0, 3.0, 4.0, 5.0]
+    got = arrivals(td["next", "agents", "packets"][0, -1, 0], 0, [0])
+    assert got == [(s, [float(s)]) for s in (1, 2, 3, 4, 5)]  # all five, in timestamp order
+    assert td["next", "agents", "packets", "age"][0, -1, 0, :, 0].tolist() == [4, 3, 2, 1, 0]
     assert shown_block(td, 0)[0, :, 0].tolist() == [0.0, 0.0, 0.0, 0.0, 5.0]
     assert td["next", "agents", "block_age"][0, :, 0, 0].tolist() == [1, 2, 3, 4, 0]
 
@@ -154,7 +166,7 @@ def test_overtaking_option_delivers_out_of_order_and_keeps_newest_shown():
     assert shown_block(fifo, 0)[0, :, 0].tolist() == [0.0, 0.0, 0.0, 4.0]
     # overtaking: 2, 3, 4 arrive on time; the late packet 1 arrives at t=4 but does not replace the newer view
     assert free["next", "agents", "packets", "mask"][0, :, 0, :, 0].sum(-1).tolist() == [0, 1, 1, 2]
-    assert free["next", "agents", "packets", "stamp"][0, 3, 0, :2, 0].tolist() == [1, 4]
+    assert [st for st, _ in arrivals(free["next", "agents", "packets"][0, 3, 0], 0, [0])] == [1, 4]
     assert shown_block(free, 0)[0, :, 0].tolist() == [0.0, 2.0, 3.0, 4.0]
 
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import pytest
 import torch
 from counting_env import CountingMarlEnv
-from test_channel import LAYOUT, ScriptedDelay, ScriptedLoss, make_env, rollout
+from test_channel import LAYOUT, ScriptedDelay, ScriptedLoss, arrivals, make_env, rollout
 from torchrl.envs import TransformedEnv
 
 from torchrl_delay.channel import DelayChannel, FixedDelay, UniformDelay
@@ -114,13 +114,17 @@ def check_against_reference(td, ref, max_delay):
     for (b, i, a, k), (raw, ref_age, packets) in ref.items():
         assert obs[b, i, a, feats[k]].tolist() == pytest.approx(raw, abs=1e-5), (b, i, a, k)
         assert age[b, i, a, k].item() == ref_age, (b, i, a, k)
-        mask = pk["mask"][b, i, a, :, k]
-        assert mask.sum().item() == len(packets), (b, i, a, k)
-        assert mask[: len(packets)].all()
-        cols = [0] if k == 0 else [1, 2]
-        for m, (stamp, value) in enumerate(packets):
-            assert pk["stamp"][b, i, a, m, k].item() == stamp
-            assert pk["value"][b, i, a, m, cols].tolist() == pytest.approx(value, abs=1e-5)
+        got = arrivals(pk[b, i, a], k, [0] if k == 0 else [1, 2])
+        assert [s for s, _ in got] == [s for s, _ in packets], (b, i, a, k)
+        for (_, value), (_, ref_value) in zip(got, packets):
+            assert value == pytest.approx(ref_value, abs=1e-5)
+        # slot m of the window is stamp t - (M - 1) + m; empty slots hold zeros
+        t = int(td["next", "agents", "step"][b, i, a, 0])
+        M = pk["mask"].shape[-2]
+        for stamp, _ in got:
+            assert pk["mask"][b, i, a, stamp - t + M - 1, k]
+        empty = ~pk["mask"][b, i, a].index_select(-1, LAYOUT["agents"].comm_block)
+        assert (pk["value"][b, i, a][empty] == 0).all()
 
 
 @pytest.mark.parametrize("fifo", [True, False])

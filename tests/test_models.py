@@ -231,8 +231,13 @@ IID_CASES = [
     ids=[case[0] for case in IID_CASES],
 )
 def test_iid_delay_goodness_of_fit(factory, max_delay, reference):
-    d = draw_once(factory(), max_delay=max_delay, seed=1)
+    model = factory()
+    d = draw_once(model, max_delay=max_delay, seed=1)
     assert_fits(d, reference)
+    # The model's own pmf (which drives its sampler) is finite and equals the scipy reference.
+    pmf = model.pmf(max_delay)
+    assert pmf.shape == (max_delay + 2,) and bool(torch.isfinite(pmf).all())
+    np.testing.assert_allclose(pmf.numpy(), reference, atol=1e-9)
 
 
 def test_iid_delay_fresh_every_step():
@@ -464,6 +469,9 @@ def test_scheduled_delay_per_stream_segment_and_pmf():
     assert_fits(d[early][:, 1], uniform_ref(5, 9, 10))
     assert bool((d[~early] == 1).all())
     sched = ScheduledDelay([(0, FixedDelay(2)), (10, FixedDelay(6))])
+    # Without a step (no episode clock) the first segment applies.
+    assert torch.equal(draw_once(sched, shape=(4, 3, 2), max_delay=8), torch.full((4, 3, 2), 2))
+    assert sched.pmf(8).argmax(-1).item() == 2
     assert sched.pmf(6, torch.tensor([3, 9, 10, 12])).argmax(-1).flatten().tolist() == [2, 2, 6, 6]
 
 
@@ -630,13 +638,14 @@ def test_reproducible_with_seed(name):
 
 
 def test_reproducible_reusing_a_model_instance():
-    """The cached CDF does not change a model's draws."""
+    """The cached CDF does not change a model's draws, whatever max_delay came first."""
     model = PoissonDelay(2.0)
-    a = run_steps(model, (50, 3, 2), 3, max_delay=8, seed=5)
-    b = run_steps(model, (50, 3, 2), 3, max_delay=8, seed=5)
-    assert torch.equal(a, b)
-    c = run_steps(model, (50, 3, 2), 3, max_delay=4, seed=5)  # another max_delay, another CDF
-    assert torch.equal(c, a.clamp_max(5))
+    small = run_steps(model, (50, 3, 2), 3, max_delay=4, seed=5)
+    large = run_steps(model, (50, 3, 2), 3, max_delay=8, seed=5)
+    assert torch.equal(large, run_steps(PoissonDelay(2.0), (50, 3, 2), 3, max_delay=8, seed=5))
+    assert int(large.max()) > 5  # the larger buffer really holds larger delays
+    assert torch.equal(small, large.clamp_max(5))  # same uniforms, overflow at 5
+    assert torch.equal(small, run_steps(model, (50, 3, 2), 3, max_delay=4, seed=5))
 
 
 # ------------------------------------------------------------------------------ 8. bad parameters
@@ -677,6 +686,17 @@ BAD_PARAMS = [
         "scheduled-mixed-sides",
         lambda: ScheduledDelay([(0, FixedDelay(1)), (5, RDCUniformDelay(0, 3))]),
         "receiver-side",
+    ),
+    (
+        # RDC's age clamp and HoldDelay's memory would be lost in a schedule (sampled i.i.d.).
+        "scheduled-stateful-rdc",
+        lambda: ScheduledDelay([(0, RDCUniformDelay(0, 2)), (5, RDCUniformDelay(2, 6))]),
+        "must be i.i.d. models",
+    ),
+    (
+        "scheduled-stateful-hold",
+        lambda: ScheduledDelay([(0, HoldDelay(UniformDelay(0, 3), 0.5))]),
+        "must be i.i.d. models",
     ),
     ("bernoulli-above-1", lambda: BernoulliLoss(1.2), "BernoulliLoss needs 0 <= p <= 1"),
     ("bernoulli-below-0", lambda: BernoulliLoss(-0.2), "BernoulliLoss needs 0 <= p <= 1"),

@@ -423,6 +423,14 @@ class ScheduledDelay(DelayModel):
                 "ScheduledDelay segments must all be per-packet or all receiver-side models."
             )
         self.receiver_side = sides.pop()
+        # The schedule samples each segment's pmf i.i.d.; a stateful segment (RDCUniformDelay's clamp,
+        # HoldDelay) would silently lose its dynamics, so reject it.
+        stateful = [m for _, m in segments if type(m).sample is not DelayModel.sample]
+        if stateful:
+            raise ValueError(
+                f"ScheduledDelay segments must be i.i.d. models, got stateful {stateful}; "
+                "wrap the schedule instead: HoldDelay(ScheduledDelay(...), p)."
+            )
         self.starts = torch.tensor([s for s, _ in segments], dtype=torch.long)
         self.models = [m for _, m in segments]
 

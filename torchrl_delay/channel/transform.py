@@ -30,11 +30,16 @@ Outputs (per group, beside the observation; all registered in the specs)
 * ``true_observation``: the ground truth (metrics only, never for the policy). If an upstream transform
   (e.g. :class:`~torchrl_delay.channel.noise.ObservationNoise`) already wrote this key, it is kept.
 * ``block_age`` ``[..., K]``: ``t`` minus the stamp of what each block shows.
-* ``packets``: the packets that arrived at this step, per block in increasing stamp order:
-  ``value`` ``[..., M, C]`` (the group's communicated vector in *absolute* coordinates, block ``k``'s
-  features holding the ``m``-th packet of stream ``k``), ``stamp`` and ``age`` ``[..., M, K]`` and
-  ``mask`` ``[..., M, K]`` (``True`` where slot ``m`` holds a packet). ``M = max_delay + 1`` bounds the
-  arrivals of one step.
+* ``packets``: the packets that arrived at this step, on the *stamp window* of the last
+  ``M = max_delay + 1`` steps, in increasing stamp order: slot ``m`` is stamp ``t - (M - 1) + m`` (the
+  last slot is the current step). ``value`` ``[..., M, C]`` holds the group's communicated vector in
+  *absolute* coordinates, ``mask`` ``[..., M, K]`` is ``True`` where block ``k``'s packet of that stamp
+  arrived at this step, ``stamp`` and ``age`` ``[..., M, K]`` give its episode stamp and ``t - stamp``.
+  Slots without an arrival hold zeros. Every packet arrives within ``max_delay`` steps of its stamp, so
+  the window holds every possible arrival, several per stream included, and a filter can walk it in
+  stamp order (oldest slot first) with at most ``M`` sequential steps. *Decision*: this dense window
+  instead of a compacted list of arrivals, because it costs one permutation of the ring per step
+  (compaction cost ~3x more at 1024 envs) and it is the order the belief filter consumes.
 * ``step``: the episode step ``t`` of each env, ``[..., 1]`` at the group level.
 
 Implementation
@@ -329,10 +334,10 @@ class DelayChannel(SeededTransform):
         n, a = flat.shape[:2]
         k, c, m = g.n_blocks, g.comm_dim, self.n_slots
         value = flat.new_zeros(n, a, m, c)
-        value[:, :, 0] = g.to_absolute(flat)
+        value[:, :, -1] = g.to_absolute(flat)  # the newest slot of the window: stamp t = 0
         stamp = torch.zeros(n, a, m, k, dtype=torch.long, device=flat.device)
         pmask = torch.zeros(n, a, m, k, dtype=torch.bool, device=flat.device)
-        pmask[:, :, 0] = True
+        pmask[:, :, -1] = True
         pmask = pmask & mask.view(-1, 1, 1, 1)
         value = value * pmask[..., g.comm_block.to(flat.device)].to(value.dtype)
         return value, stamp, pmask
@@ -404,32 +409,27 @@ class DelayChannel(SeededTransform):
         st.pending = st.pending & ~due
         st.counts[1] += due.sum()
 
-        # 3. order this step's arrivals by stamp: slots oldest-first are (slot+1, ..., slot+L) mod L
+        # 3. this step's arrivals on the stamp window: packet slot m holds stamp t - (L - 1) + m, so the
+        #    window in stamp order is the ring read from the oldest slot: (slot + 1, ..., slot + L) mod L.
         perm = (torch.arange(1, L + 1, device=dev) + slot) % L
-        due_sorted = due[..., perm]  # [N, A, K, L], oldest stamp first
-        order = torch.argsort((~due_sorted).to(torch.uint8), dim=-1, stable=True)
-        pslot = perm[order]  # ring slot of the m-th arrival, [N, A, K, M]
-        pmask = torch.gather(due_sorted, -1, order)  # [N, A, K, M]
-        stamp = st.slot_stamp.gather(1, pslot.reshape(n, -1)).view(n, a, k, L)
+        pmask = due[..., perm].transpose(2, 3)  # [N, A, M, K], M = L, oldest stamp first
+        stamp = st.slot_stamp[:, perm].view(n, 1, L, 1) * pmask
 
         # 4. the shown view: the newest-stamped packet received so far
-        count = due_sorted.sum(-1)  # [N, A, K]
-        newest_pos = (count - 1).clamp_min(0).unsqueeze(-1)
-        newest_slot = pslot.gather(-1, newest_pos).squeeze(-1)
-        newest_stamp = stamp.gather(-1, newest_pos).squeeze(-1)
-        update = (count > 0) & (newest_stamp > st.shown_stamp)
+        any_new = pmask.any(2)  # [N, A, K]
+        newest_m = (L - 1) - pmask.flip(2).to(torch.uint8).argmax(2)  # last arrival in the window
+        newest_stamp = stamp.gather(2, newest_m.unsqueeze(2)).squeeze(2)
+        update = any_new & (newest_stamp > st.shown_stamp)
         st.shown_stamp = torch.where(update, newest_stamp, st.shown_stamp)
-        feat_slot = newest_slot.index_select(-1, comm_block)  # [N, A, C]
+        feat_slot = perm[newest_m].index_select(-1, comm_block)  # ring slot per feature, [N, A, C]
         fresh = st.hist_raw.gather(2, feat_slot.unsqueeze(2)).squeeze(2)
         st.shown_raw = torch.where(update.index_select(-1, comm_block), fresh, st.shown_raw)
 
-        # 5. packet values, feature-wise: block k's features take the ring slot of its m-th arrival
-        feat_pslot = pslot.index_select(2, comm_block).transpose(2, 3)  # [N, A, M, C]
-        value = st.hist_abs.gather(2, feat_pslot)
-        pmask_mk = pmask.transpose(2, 3)  # [N, A, M, K]
-        value = value * pmask_mk.index_select(-1, comm_block).to(value.dtype)
-        stamp_mk = (stamp.transpose(2, 3)) * pmask_mk
-        return value, stamp_mk, pmask_mk
+        # 5. packet values (absolute frame); slots without an arrival are zeroed, never left holding
+        #    data that was not delivered.
+        value = st.hist_abs.index_select(2, perm)
+        value.masked_fill_(~pmask.index_select(-1, comm_block), 0)
+        return value, stamp, pmask
 
     def _write(self, g, st, td, obs, flat, lead, value, stamp, pmask) -> None:
         dev = flat.device
