@@ -266,3 +266,15 @@ def test_bad_inputs_give_clear_errors():
     other = GroupLayout(group="team", obs_dim=4, n_agents=2, blocks=(Block("a", (Segment(1, 1),)),))
     with pytest.raises(LayoutError, match="'team', 'observation'"):
         TransformedEnv(CountingMarlEnv(batch=3), DelayChannel(other, FixedDelay(1)))
+
+
+def test_without_packets_the_view_is_identical():
+    with_packets = make_env(UniformDelay(0, 4), BernoulliLoss(0.2), seed=5)
+    without = make_env(UniformDelay(0, 4), BernoulliLoss(0.2), seed=5, emit_packets=False)
+    check_env_specs(without)
+    for env in (with_packets, without):
+        env.set_seed(9)
+    a, b = rollout(with_packets, 20), rollout(without, 20)
+    assert ("next", "agents", "packets") not in b.keys(True)
+    assert torch.equal(a["next", "agents", "observation"], b["next", "agents", "observation"])
+    assert torch.equal(a["next", "agents", "block_age"], b["next", "agents", "block_age"])

@@ -157,7 +157,10 @@ class DelayModel(StreamProcess):
         """Fresh i.i.d. delays for ``shape`` streams, ``max_delay + 1`` meaning overflow."""
         cdf = self._cdf(max_delay, step, device)
         u = torch.rand(tuple(shape), generator=generator, device=device)
-        # cdf[..., -1] is 1 up to rounding: clamp so that u close to 1 never lands past the overflow bin.
+        # The delay is the number of cdf entries (overflow bin excluded) at or below u; the clamp guards
+        # against cdf[-1] rounding below 1.
+        if cdf.ndim == 1:  # one distribution for every stream
+            return torch.searchsorted(cdf[:-1], u, right=True).clamp_max(max_delay + 1)
         return (u.unsqueeze(-1) >= cdf[..., :-1]).sum(-1).clamp_max(max_delay + 1)
 
     def sample(self, state, step, generator, *, max_delay: int, **kwargs):

@@ -34,8 +34,9 @@ Outputs (per group, beside the observation; all registered in the specs)
   ``M = max_delay + 1`` steps, in increasing stamp order: slot ``m`` is stamp ``t - (M - 1) + m`` (the
   last slot is the current step). ``value`` ``[..., M, C]`` holds the group's communicated vector in
   *absolute* coordinates, ``mask`` ``[..., M, K]`` is ``True`` where block ``k``'s packet of that stamp
-  arrived at this step, ``stamp`` and ``age`` ``[..., M, K]`` give its episode stamp and ``t - stamp``.
-  Slots without an arrival hold zeros. Every packet arrives within ``max_delay`` steps of its stamp, so
+  arrived at this step, ``stamp`` and ``age`` ``[..., M, K]`` give each slot's episode stamp and
+  ``t - stamp`` (meaningful where ``mask``; they are expanded views, read-only). Values of slots without
+  an arrival are zeros. Every packet arrives within ``max_delay`` steps of its stamp, so
   the window holds every possible arrival, several per stream included, and a filter can walk it in
   stamp order (oldest slot first) with at most ``M`` sequential steps. *Decision*: this dense window
   instead of a compacted list of arrivals, because it costs one permutation of the ring per step
@@ -92,18 +93,16 @@ class ChannelKeys:
 
 
 class _GroupState:
-    """Per-group buffers of the channel (flat env dim ``N``)."""
+    """Per-group buffers of the channel: flat env dim ``N``; ring buffers are time-major ``[L, N, ...]``."""
 
     def __init__(self, layout: GroupLayout, n: int, a: int, max_delay: int, device, dtype) -> None:
         k, c, L = layout.n_blocks, layout.comm_dim, max_delay + 1
-        self.hist_raw = torch.zeros(
-            n, a, L, c, device=device, dtype=dtype
-        )  # block features as observed
-        self.hist_abs = torch.zeros(n, a, L, c, device=device, dtype=dtype)  # ... in absolute frame
-        self.slot_stamp = torch.zeros(n, L, dtype=torch.long, device=device)
-        self.pending = torch.zeros(n, a, k, L, dtype=torch.bool, device=device)
-        self.arrival = torch.zeros(n, a, k, L, dtype=torch.long, device=device)
-        self.last_arrival = torch.zeros(n, a, k, dtype=torch.long, device=device)
+        self.hist_raw = torch.zeros(L, n, a, c, device=device, dtype=dtype)  # blocks as observed
+        self.hist_abs = torch.zeros(L, n, a, c, device=device, dtype=dtype)  # ... in absolute frame
+        self.slot_stamp = torch.zeros(L, n, dtype=torch.long, device=device)
+        self.pending = torch.zeros(L, n, a, k, dtype=torch.bool, device=device)
+        self.countdown = torch.zeros(L, n, a, k, dtype=torch.uint8, device=device)  # steps to arrival
+        self.last_countdown = torch.zeros(n, a, k, dtype=torch.uint8, device=device)  # FIFO bound
         self.shown_raw = torch.zeros(n, a, c, device=device, dtype=dtype)
         self.shown_stamp = torch.zeros(n, a, k, dtype=torch.long, device=device)
         self.step = torch.zeros(n, dtype=torch.long, device=device)
@@ -111,10 +110,19 @@ class _GroupState:
         self.delay_state: torch.Tensor | None = None
         self.loss_state: torch.Tensor | None = None
         self.shape = (n, a, k)
-        self.ring = 0
-        self.counts = torch.zeros(
-            4, dtype=torch.long, device=device
-        )  # emitted, delivered, lost, overflow
+        self.ring = 0  # the slot written last; one global pointer for all envs
+        # Per-stream packet counters; delivered = emitted - lost - overflow - in flight - dropped.
+        self.emitted = torch.zeros(n, a, k, dtype=torch.long, device=device)
+        self.lost = torch.zeros(n, a, k, dtype=torch.long, device=device)
+        self.overflow = torch.zeros(n, a, k, dtype=torch.long, device=device)
+        self.dropped = 0  # in flight when their env was reset
+
+
+def _window(x: torch.Tensor, slot: int) -> torch.Tensor:
+    """A time-major ring ``[L, ...]`` in stamp order, oldest first, when ``slot`` was written last."""
+    if slot == x.shape[0] - 1:
+        return x.clone()
+    return torch.cat([x[slot + 1 :], x[: slot + 1]])
 
 
 class DelayChannel(SeededTransform):
@@ -132,6 +140,8 @@ class DelayChannel(SeededTransform):
         period: emit each block every ``period`` steps (int, one int per block, or a mapping group →
             ints), with a random per-env phase.
         keys: names of the written entries (:class:`ChannelKeys`).
+        emit_packets: write the ``packets`` entry (default). A belief filter needs it; the delay-unaware
+            view alone does not, and skipping it saves the largest output (``M x C`` per agent).
         seed: seed of the channel's generator (``env.set_seed`` re-seeds it).
 
     See the module docstring for the exact semantics and outputs.
@@ -149,6 +159,7 @@ class DelayChannel(SeededTransform):
         fifo: bool = True,
         period: int | Sequence[int] | Mapping[str, Sequence[int]] = 1,
         keys: ChannelKeys | None = None,
+        emit_packets: bool = True,
         seed: int | None = None,
     ) -> None:
         if isinstance(layout, GroupLayout):
@@ -159,6 +170,7 @@ class DelayChannel(SeededTransform):
         self.layout = layout
         self.keys = keys or ChannelKeys()
         self.fifo = bool(fifo)
+        self.emit_packets = bool(emit_packets)
         delay = FixedDelay(0) if delay is None else delay
         loss = NoLoss() if loss is None else loss
         self._delay = {g.group: self._per_group(delay, g.group, "delay") for g in groups}
@@ -217,8 +229,8 @@ class DelayChannel(SeededTransform):
             his.append(hi)
         if max_delay is None:
             max_delay = max(h for h in his if h is not None)
-        if max_delay < 0:
-            raise ValueError(f"max_delay must be >= 0, got {max_delay}.")
+        if not 0 <= max_delay <= 254:
+            raise ValueError(f"max_delay must be in [0, 254] control steps, got {max_delay}.")
         return int(max_delay)
 
     @property
@@ -253,14 +265,15 @@ class DelayChannel(SeededTransform):
             observation_spec[g.key(self.keys.block_age)] = Unbounded(
                 shape=(*lead, k), dtype=torch.long, device=dev
             )
-            observation_spec[g.key(self.keys.packets)] = Composite(
-                value=Unbounded(shape=(*lead, m, c), dtype=obs_spec.dtype, device=dev),
-                stamp=Unbounded(shape=(*lead, m, k), dtype=torch.long, device=dev),
-                age=Unbounded(shape=(*lead, m, k), dtype=torch.long, device=dev),
-                mask=Binary(shape=(*lead, m, k), dtype=torch.bool, device=dev),
-                shape=lead,
-                device=dev,
-            )
+            if self.emit_packets:
+                observation_spec[g.key(self.keys.packets)] = Composite(
+                    value=Unbounded(shape=(*lead, m, c), dtype=obs_spec.dtype, device=dev),
+                    stamp=Unbounded(shape=(*lead, m, k), dtype=torch.long, device=dev),
+                    age=Unbounded(shape=(*lead, m, k), dtype=torch.long, device=dev),
+                    mask=Binary(shape=(*lead, m, k), dtype=torch.bool, device=dev),
+                    shape=lead,
+                    device=dev,
+                )
             observation_spec[g.key(self.keys.step)] = Unbounded(
                 shape=(*lead, 1), dtype=torch.long, device=dev
             )
@@ -305,9 +318,8 @@ class DelayChannel(SeededTransform):
             else:
                 mask = env_reset_mask(tensordict, self._reset_keys(), n, flat.device)
             self._reset_streams(g, st, flat, mask)
-            self._write(
-                g, st, tensordict_reset, obs, flat, lead, *self._reset_packets(g, st, flat, mask)
-            )
+            packets = self._reset_packets(g, st, flat, mask) if self.emit_packets else None
+            self._write(g, st, tensordict_reset, obs, flat, lead, packets)
         return tensordict_reset
 
     def _reset_streams(
@@ -317,8 +329,9 @@ class DelayChannel(SeededTransform):
         raw = flat.index_select(-1, g.comm_index.to(flat.device))
         st.shown_raw = torch.where(m3, raw, st.shown_raw)
         st.shown_stamp = st.shown_stamp.masked_fill(m3, 0)
-        st.pending = st.pending.masked_fill(mask.view(-1, 1, 1, 1), False)
-        st.last_arrival = st.last_arrival.masked_fill(m3, 0)
+        st.dropped += int((st.pending & mask.view(1, -1, 1, 1)).sum())
+        st.pending = st.pending.masked_fill(mask.view(1, -1, 1, 1), False)
+        st.last_countdown = st.last_countdown.masked_fill(m3, 0)
         st.step = st.step.masked_fill(mask, 0)
         gen = self.generator(flat.device)
         period = self._period[g.group].to(flat.device)
@@ -335,12 +348,13 @@ class DelayChannel(SeededTransform):
         k, c, m = g.n_blocks, g.comm_dim, self.n_slots
         value = flat.new_zeros(n, a, m, c)
         value[:, :, -1] = g.to_absolute(flat)  # the newest slot of the window: stamp t = 0
-        stamp = torch.zeros(n, a, m, k, dtype=torch.long, device=flat.device)
+        age = torch.arange(m - 1, -1, -1, device=flat.device).view(1, 1, m, 1).expand(n, a, m, k)
+        stamp = -age  # window slot m holds stamp 0 - (M - 1) + m
         pmask = torch.zeros(n, a, m, k, dtype=torch.bool, device=flat.device)
         pmask[:, :, -1] = True
         pmask = pmask & mask.view(-1, 1, 1, 1)
         value = value * pmask[..., g.comm_block.to(flat.device)].to(value.dtype)
-        return value, stamp, pmask
+        return value, stamp, age, pmask
 
     # ------------------------------------------------------------------ step
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -356,7 +370,7 @@ class DelayChannel(SeededTransform):
                 raise RuntimeError(
                     f"DelayChannel: batch changed from {st.shape[:2]} to {tuple(flat.shape[:2])} without a reset."
                 )
-            self._write(g, st, next_tensordict, obs, flat, lead, *self._advance(g, st, flat))
+            self._write(g, st, next_tensordict, obs, flat, lead, self._advance(g, st, flat))
         return next_tensordict
 
     def _advance(self, g: GroupLayout, st: _GroupState, flat: torch.Tensor):
@@ -371,13 +385,13 @@ class DelayChannel(SeededTransform):
         st.step = st.step + 1
         t = st.step  # [N]
         # 1. record this step in the ring (one global slot for all envs)
-        st.ring = (st.ring + 1) % L  # one global ring pointer for all envs of the group
-        slot = st.ring
-        st.hist_raw[:, :, slot] = flat.index_select(-1, comm_index)
-        st.hist_abs[:, :, slot] = g.to_absolute(flat)
-        st.slot_stamp[:, slot] = t
+        st.ring = slot = (st.ring + 1) % L
+        st.hist_raw[slot] = flat.index_select(-1, comm_index)
+        st.hist_abs[slot] = g.to_absolute(flat)
+        st.slot_stamp[slot] = t
 
-        # 2. emit: period, loss, delay
+        # 2. emit (period, loss, delay) and find what is due now. Packet mode keeps, per ring slot, the
+        #    steps left until arrival (uint8: the small-integer ops are several times faster than int64).
         period = self._period[g.group].to(dev)
         emitted = ((t.view(-1, 1, 1) + st.phase) % period == 0).expand(n, a, k)
         delay_model = self._delay[g.group]
@@ -385,76 +399,70 @@ class DelayChannel(SeededTransform):
         lost, st.loss_state = self._loss[g.group].sample(st.loss_state, t, gen)
         overflow = tau > self.max_delay
         sent = emitted & ~lost & ~overflow
-        st.counts += torch.stack(
-            [
-                emitted.sum(),
-                torch.zeros((), dtype=torch.long, device=dev),
-                (emitted & lost).sum(),
-                (emitted & ~lost & overflow).sum(),
-            ]
-        )
-        st.pending[..., slot] = sent
-        t3 = t.view(-1, 1, 1)
+        tau8 = tau.to(torch.uint8)
+        st.pending[slot] = sent
+        ring_age = ((slot - torch.arange(L, device=dev)) % L).to(torch.uint8)  # age of each ring slot
         if delay_model.receiver_side:
             # Release every pending packet stamped at or before t - tau (tau is the shown age).
-            release = (t3 - tau).unsqueeze(-1)
-            due = st.pending & (st.slot_stamp.view(n, 1, 1, L) <= release)
+            due = st.pending & (ring_age.view(L, 1, 1, 1) >= tau8)
         else:
-            arrival = t3 + tau
-            if self.fifo:
-                arrival = torch.maximum(arrival, st.last_arrival)
-                st.last_arrival = torch.where(sent, arrival, st.last_arrival)
-            st.arrival[..., slot] = arrival
-            due = st.pending & (st.arrival <= t3.unsqueeze(-1))
-        st.pending = st.pending & ~due
-        st.counts[1] += due.sum()
+            st.countdown -= 1  # wraps below 0 only on slots that are not pending (ignored)
+            if self.fifo:  # never before the previous packet of the stream
+                st.last_countdown -= (st.last_countdown > 0).to(torch.uint8)
+                tau8 = torch.maximum(tau8, st.last_countdown)
+                st.last_countdown = torch.where(sent, tau8, st.last_countdown)
+            st.countdown[slot] = tau8
+            due = st.pending & (st.countdown == 0)
+        st.pending &= ~due
+        st.emitted += emitted
+        st.lost += emitted & lost
+        st.overflow += emitted & ~lost & overflow
 
-        # 3. this step's arrivals on the stamp window: packet slot m holds stamp t - (L - 1) + m, so the
-        #    window in stamp order is the ring read from the oldest slot: (slot + 1, ..., slot + L) mod L.
-        perm = (torch.arange(1, L + 1, device=dev) + slot) % L
-        pmask = due[..., perm].transpose(2, 3)  # [N, A, M, K], M = L, oldest stamp first
-        stamp = st.slot_stamp[:, perm].view(n, 1, L, 1) * pmask
+        # 3. this step's arrivals on the stamp window: window slot m holds stamp t - (L - 1) + m, so the
+        #    stamp and age of a slot follow from its index (zero-copy views); only the mask is data.
+        wmask = _window(due, slot)  # [M, N, A, K], M = L, oldest stamp first
+        window_age = torch.arange(L - 1, -1, -1, device=dev)  # age of each window slot
+        age = window_age.view(L, 1, 1, 1).expand(L, n, a, k)
+        stamp = t.view(1, n, 1, 1) - age
 
-        # 4. the shown view: the newest-stamped packet received so far
-        any_new = pmask.any(2)  # [N, A, K]
-        newest_m = (L - 1) - pmask.flip(2).to(torch.uint8).argmax(2)  # last arrival in the window
-        newest_stamp = stamp.gather(2, newest_m.unsqueeze(2)).squeeze(2)
-        update = any_new & (newest_stamp > st.shown_stamp)
+        # 4. the shown view: the newest packet received so far, i.e. the last due slot of the window
+        #    (found as a uint8 max of 1-based positions: 0 means nothing arrived).
+        position = torch.arange(1, L + 1, dtype=torch.uint8, device=dev).view(L, 1, 1, 1)
+        newest = (wmask.view(torch.uint8) * position).amax(0).long()  # [N, A, K]
+        newest_stamp = t.view(-1, 1, 1) - (L - newest)
+        update = (newest > 0) & (newest_stamp > st.shown_stamp)
         st.shown_stamp = torch.where(update, newest_stamp, st.shown_stamp)
-        feat_slot = perm[newest_m].index_select(-1, comm_block)  # ring slot per feature, [N, A, C]
-        fresh = st.hist_raw.gather(2, feat_slot.unsqueeze(2)).squeeze(2)
+        newest_slot = (slot + newest) % L  # window position p (1-based) is ring slot slot + p
+        feat_slot = newest_slot.index_select(-1, comm_block).unsqueeze(0)  # [1, N, A, C]
+        fresh = st.hist_raw.gather(0, feat_slot).squeeze(0)
         st.shown_raw = torch.where(update.index_select(-1, comm_block), fresh, st.shown_raw)
 
+        if not self.emit_packets:
+            return None
         # 5. packet values (absolute frame); slots without an arrival are zeroed, never left holding
         #    data that was not delivered.
-        value = st.hist_abs.index_select(2, perm)
-        value.masked_fill_(~pmask.index_select(-1, comm_block), 0)
-        return value, stamp, pmask
+        value = _window(st.hist_abs, slot)  # [M, N, A, C]
+        sizes = g.block_sizes
+        if len(set(sizes)) == 1:  # equal block sizes: broadcast the block mask, no expansion
+            value.view(L, n, a, k, sizes[0]).mul_(wmask.unsqueeze(-1))
+        else:
+            value.mul_(wmask.index_select(-1, comm_block))
+        # Time-major results are exposed as [N, A, M, ...] views (no copy on the step path).
+        return tuple(x.permute(1, 2, 0, 3) for x in (value, stamp, age, wmask))
 
-    def _write(self, g, st, td, obs, flat, lead, value, stamp, pmask) -> None:
-        dev = flat.device
-        comm_index = g.comm_index.to(dev)
-        view = flat.clone()
-        view[..., comm_index] = st.shown_raw
-        age = st.step.view(-1, 1, 1) - st.shown_stamp
+    def _write(self, g, st, td, obs, flat, lead, packets) -> None:
+        """Write the view, the truth, the ages, the packets and the step of group ``g`` into ``td``."""
         truth_key = g.key(self.keys.true_observation)
-        if truth_key not in td.keys(True):
+        if td.get(truth_key, None) is None:
             td.set(truth_key, obs.clone())
+        view = flat.index_copy(-1, g.comm_index.to(flat.device), st.shown_raw)
         td.set(g.obs_key, self._unflat(g, view, lead))
-        td.set(g.key(self.keys.block_age), self._unflat(g, age, lead))
-        pk = g.key(self.keys.packets)
-        td.set((*_as_tuple(pk), "value"), self._unflat(g, value, lead))
-        td.set((*_as_tuple(pk), "stamp"), self._unflat(g, stamp, lead))
-        td.set(
-            (*_as_tuple(pk), "age"),
-            self._unflat(g, (st.step.view(-1, 1, 1, 1) - stamp) * pmask, lead),
-        )
-        td.set((*_as_tuple(pk), "mask"), self._unflat(g, pmask, lead))
-        step = (
-            st.step.view(-1, 1).expand(-1, flat.shape[1]).unsqueeze(-1)
-            if g.n_agents is not None
-            else st.step.view(-1, 1, 1)
-        )
+        td.set(g.key(self.keys.block_age), self._unflat(g, st.step.view(-1, 1, 1) - st.shown_stamp, lead))
+        if packets is not None:
+            pk = _as_tuple(g.key(self.keys.packets))
+            for name, x in zip(("value", "stamp", "age", "mask"), packets):
+                td.set((*pk, name), self._unflat(g, x, lead))
+        step = st.step.view(-1, 1, 1).expand(-1, flat.shape[1], 1)
         td.set(g.key(self.keys.step), self._unflat(g, step, lead))
 
     # ------------------------------------------------------------------ misc
@@ -467,11 +475,23 @@ class DelayChannel(SeededTransform):
     forward = _call
 
     def statistics(self) -> dict[str, dict[str, int]]:
-        """Cumulative packet counts per group: emitted, delivered, lost (loss model), overflow (> max_delay)."""
+        """Cumulative packet counts per group since the buffers were allocated.
+
+        ``emitted`` = ``delivered`` + ``lost`` (loss model) + ``overflow`` (delay above ``max_delay``)
+        + ``in_flight`` (not arrived yet) + ``dropped_at_reset`` (in flight when the episode ended).
+        """
         out = {}
         for group, st in self._state.items():
-            e, d, lost, over = st.counts.tolist()
-            out[str(group)] = {"emitted": e, "delivered": d, "lost": lost, "overflow": over}
+            e, lost, over = int(st.emitted.sum()), int(st.lost.sum()), int(st.overflow.sum())
+            in_flight = int(st.pending.sum())
+            out[str(group)] = {
+                "emitted": e,
+                "delivered": e - lost - over - in_flight - st.dropped,
+                "lost": lost,
+                "overflow": over,
+                "in_flight": in_flight,
+                "dropped_at_reset": st.dropped,
+            }
         return out
 
     def __repr__(self) -> str:
