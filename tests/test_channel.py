@@ -131,7 +131,7 @@ def test_relative_block_packets_in_absolute_frame_and_view_in_observed_frame():
     packets = td["next", "agents", "packets"]
     for b, i, a in [(0, 2, 0), (1, 5, 1)]:
         # one arrival per step with a fixed delay: stamp t - 2, absolute = anchor(s) + rel(s) = 2s + 5
-        (stamp, value), = arrivals(packets[b, i, a], 1, [1])
+        ((stamp, value),) = arrivals(packets[b, i, a], 1, [1])
         assert stamp == i + 1 - 2 and value == [2.0 * stamp + 5]
     # the view keeps the relative value as observed at its stamp (RDC semantics)
     t = td["next", "agents", "step"][..., 0]

@@ -101,7 +101,9 @@ class _GroupState:
         self.hist_abs = torch.zeros(L, n, a, c, device=device, dtype=dtype)  # ... in absolute frame
         self.slot_stamp = torch.zeros(L, n, dtype=torch.long, device=device)
         self.pending = torch.zeros(L, n, a, k, dtype=torch.bool, device=device)
-        self.countdown = torch.zeros(L, n, a, k, dtype=torch.uint8, device=device)  # steps to arrival
+        self.countdown = torch.zeros(
+            L, n, a, k, dtype=torch.uint8, device=device
+        )  # steps to arrival
         self.last_countdown = torch.zeros(n, a, k, dtype=torch.uint8, device=device)  # FIFO bound
         self.shown_raw = torch.zeros(n, a, c, device=device, dtype=dtype)
         self.shown_stamp = torch.zeros(n, a, k, dtype=torch.long, device=device)
@@ -401,7 +403,9 @@ class DelayChannel(SeededTransform):
         sent = emitted & ~lost & ~overflow
         tau8 = tau.to(torch.uint8)
         st.pending[slot] = sent
-        ring_age = ((slot - torch.arange(L, device=dev)) % L).to(torch.uint8)  # age of each ring slot
+        ring_age = ((slot - torch.arange(L, device=dev)) % L).to(
+            torch.uint8
+        )  # age of each ring slot
         if delay_model.receiver_side:
             # Release every pending packet stamped at or before t - tau (tau is the shown age).
             due = st.pending & (ring_age.view(L, 1, 1, 1) >= tau8)
@@ -457,7 +461,10 @@ class DelayChannel(SeededTransform):
             td.set(truth_key, obs.clone())
         view = flat.index_copy(-1, g.comm_index.to(flat.device), st.shown_raw)
         td.set(g.obs_key, self._unflat(g, view, lead))
-        td.set(g.key(self.keys.block_age), self._unflat(g, st.step.view(-1, 1, 1) - st.shown_stamp, lead))
+        td.set(
+            g.key(self.keys.block_age),
+            self._unflat(g, st.step.view(-1, 1, 1) - st.shown_stamp, lead),
+        )
         if packets is not None:
             pk = _as_tuple(g.key(self.keys.packets))
             for name, x in zip(("value", "stamp", "age", "mask"), packets):

@@ -1,0 +1,1 @@
+"""The GRU world model (issue 4): module, data, training."""
