@@ -1,1 +1,15 @@
-"""Belief filtering (issue 3): Kalman step, transition models, the belief transform."""
+"""Belief filtering: transition models and the GRU–Kalman belief transform.
+
+Example:
+    >>> from torchrl_delay.filtering import BeliefFilter, DampedKinematic, ZeroOrderHold
+"""
+
+from torchrl_delay.filtering.models import (
+    DampedKinematic,
+    DiagonalLinear,
+    TransitionModel,
+    ZeroOrderHold,
+)
+from torchrl_delay.filtering.transform import BeliefFilter
+
+__all__ = ["BeliefFilter", "DampedKinematic", "DiagonalLinear", "TransitionModel", "ZeroOrderHold"]

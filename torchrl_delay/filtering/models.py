@@ -1,0 +1,104 @@
+"""Transition models of the belief filter: one interface, batched over streams.
+
+A transition model advances the state ``x`` (one block's features, absolute frame, ``[S, D]`` for
+``S`` streams) by one control step: ``(x_next, h_next) = model.step(x, h, block)``, where ``h`` is the
+model's own recurrent state ``[S, H]`` (``H = 0`` for a memoryless model) and ``block`` ``[S]`` the block
+index of each stream (a learned model may condition on it). The filter propagates the covariance with
+the model's diagonal Jacobian, the identity by default (the paper's choice, no Jacobian of a GRU).
+
+* :class:`ZeroOrderHold`: ``x_next = x`` (what the stale view does, with a covariance).
+* :class:`DampedKinematic`: the paper's "naive Kalman": ``x_next = x + γ (x - x_prev)``, the velocity
+  taken from the model's previous input (its hidden state), damped by ``γ`` per step.
+* :class:`DiagonalLinear`: ``x_next = a ⊙ x + b`` with a known diagonal Jacobian ``a`` (known dynamics).
+* The GRU world model (:mod:`torchrl_delay.world_model`) implements the same interface.
+
+Example:
+    >>> import torch
+    >>> m = DampedKinematic(damping=1.0)
+    >>> x = torch.tensor([[1.0, 2.0]]); h = m.init_hidden(torch.tensor([[0.0, 1.0]]))
+    >>> m.step(x, h, torch.zeros(1, dtype=torch.long))[0]  # constant velocity (1, 1)
+    tensor([[2., 3.]])
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["DampedKinematic", "DiagonalLinear", "TransitionModel", "ZeroOrderHold"]
+
+
+class TransitionModel(nn.Module):
+    """Interface of the filter's transition models (see the module docstring)."""
+
+    def init_hidden(self, x0: torch.Tensor) -> torch.Tensor:
+        """Recurrent state ``[S, H]`` at an episode start, given the first state ``x0`` ``[S, D]``.
+
+        The default is an empty state (``H = 0``); its width is whatever this returns.
+        """
+        return x0.new_zeros(*x0.shape[:-1], 0)
+
+    def step(
+        self, x: torch.Tensor, h: torch.Tensor, block: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        raise NotImplementedError
+
+    def jacobian_diag(self, x: torch.Tensor, h: torch.Tensor, block: torch.Tensor) -> torch.Tensor | None:
+        """Diagonal of ``∂x_next/∂x`` ``[S, D]``, or ``None`` for the identity (the default)."""
+        return None
+
+    def process_noise(self) -> torch.Tensor | None:
+        """Per-block, per-feature process noise ``Q`` ``[K, D]`` if the model knows it (a world model's
+        one-step error), else ``None`` (the filter then needs ``process_noise=``)."""
+        return None
+
+
+class ZeroOrderHold(TransitionModel):
+    """The state does not change between packets; the covariance still grows by ``Q`` per step."""
+
+    def step(self, x, h, block):
+        return x, h
+
+
+class DampedKinematic(TransitionModel):
+    """First-order kinematic extrapolation with damping: ``v = x - x_prev``, ``x_next = x + γ v``.
+
+    The hidden state is the previous input, so the velocity is the difference of consecutive
+    estimates (at an episode start the velocity is zero). With ``γ = 1`` a constant-velocity signal is
+    extrapolated exactly; ``γ < 1`` makes open-loop predictions slow down (safer during outages).
+    """
+
+    def __init__(self, damping: float = 0.9) -> None:
+        super().__init__()
+        if not 0.0 <= damping <= 1.0:
+            raise ValueError(f"damping must be in [0, 1], got {damping}.")
+        self.damping = float(damping)
+
+    def init_hidden(self, x0):
+        return x0.clone()
+
+    def step(self, x, h, block):
+        return x + self.damping * (x - h), x
+
+    def jacobian_diag(self, x, h, block):
+        # d/dx [x + γ (x - h)] = 1 + γ; the paper's naive filter keeps the identity, so do we.
+        return None
+
+    def extra_repr(self) -> str:
+        return f"damping={self.damping}"
+
+
+class DiagonalLinear(TransitionModel):
+    """Known linear dynamics per block and feature: ``x_next = a ⊙ x + b`` (``a``, ``b``: ``[K, D]``)."""
+
+    def __init__(self, a: torch.Tensor, b: torch.Tensor | None = None) -> None:
+        super().__init__()
+        a = torch.as_tensor(a, dtype=torch.float32)
+        self.register_buffer("a", a)
+        self.register_buffer("b", torch.zeros_like(a) if b is None else torch.as_tensor(b, dtype=torch.float32))
+
+    def step(self, x, h, block):
+        return self.a[block] * x + self.b[block], h
+
+    def jacobian_diag(self, x, h, block):
+        return self.a[block].expand_as(x)
