@@ -23,9 +23,13 @@ class CountingMarlEnv(EnvBase):
         done_prob: float = 0.0,
         seed: int = 0,
         device="cpu",
+        signal=None,
     ):
         super().__init__(batch_size=torch.Size([batch]), device=device)
         self.n_agents, self.obs_dim, self.done_prob = n_agents, obs_dim, done_prob
+        self.signal = (
+            signal  # optional t -> value map applied to the step count (default: identity)
+        )
         self._gen = torch.Generator().manual_seed(seed)
         a = 1 if n_agents is None else n_agents
         self.offset = torch.zeros(a, obs_dim)
@@ -62,7 +66,8 @@ class CountingMarlEnv(EnvBase):
 
     def _obs(self) -> torch.Tensor:
         a = 1 if self.n_agents is None else self.n_agents
-        obs = self.t.view(-1, 1, 1).float().expand(-1, a, self.obs_dim) + self.offset
+        t = self.t.float() if self.signal is None else self.signal(self.t.float())
+        obs = t.view(-1, 1, 1).expand(-1, a, self.obs_dim) + self.offset
         return obs[:, 0] if self.n_agents is None else obs
 
     def _pack(self, done: torch.Tensor) -> TensorDictBase:

@@ -43,7 +43,9 @@ class TransitionModel(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError
 
-    def jacobian_diag(self, x: torch.Tensor, h: torch.Tensor, block: torch.Tensor) -> torch.Tensor | None:
+    def jacobian_diag(
+        self, x: torch.Tensor, h: torch.Tensor, block: torch.Tensor
+    ) -> torch.Tensor | None:
         """Diagonal of ``∂x_next/∂x`` ``[S, D]``, or ``None`` for the identity (the default)."""
         return None
 
@@ -95,7 +97,9 @@ class DiagonalLinear(TransitionModel):
         super().__init__()
         a = torch.as_tensor(a, dtype=torch.float32)
         self.register_buffer("a", a)
-        self.register_buffer("b", torch.zeros_like(a) if b is None else torch.as_tensor(b, dtype=torch.float32))
+        self.register_buffer(
+            "b", torch.zeros_like(a) if b is None else torch.as_tensor(b, dtype=torch.float32)
+        )
 
     def step(self, x, h, block):
         return self.a[block] * x + self.b[block], h

@@ -91,7 +91,9 @@ class _Streams:
     def __init__(self, g: GroupLayout) -> None:
         sizes = g.block_sizes
         self.k, self.d = len(sizes), max(sizes)
-        index = torch.full((self.k, self.d), g.comm_dim, dtype=torch.long)  # pad -> an extra zero column
+        index = torch.full(
+            (self.k, self.d), g.comm_dim, dtype=torch.long
+        )  # pad -> an extra zero column
         for k, sl in enumerate(g.block_slices):
             index[k, : sl.stop - sl.start] = torch.arange(sl.start, sl.stop)
         self.index = index.view(-1)
@@ -104,7 +106,9 @@ class _Streams:
         if self.equal:
             return comm.reshape(*comm.shape[:-1], self.k, self.d)
         padded = torch.cat([comm, comm.new_zeros(*comm.shape[:-1], 1)], -1)
-        return padded.index_select(-1, self.index.to(comm.device)).view(*comm.shape[:-1], self.k, self.d)
+        return padded.index_select(-1, self.index.to(comm.device)).view(
+            *comm.shape[:-1], self.k, self.d
+        )
 
     def to_comm(self, streams: torch.Tensor) -> torch.Tensor:
         """``[..., K, D]`` → ``[..., C]``."""
@@ -124,7 +128,9 @@ class _FilterState:
         self.h = torch.zeros(r, s, h, device=device, dtype=dtype)
         self.z = torch.zeros(r, s, d, device=device, dtype=dtype)
         self.zmask = torch.zeros(r, s, dtype=torch.bool, device=device)
-        self.newest = torch.zeros(s, dtype=torch.long, device=device)  # stamp of the newest packet used
+        self.newest = torch.zeros(
+            s, dtype=torch.long, device=device
+        )  # stamp of the newest packet used
         self.ring = 0  # slot of the current stamp
         self.shape = (n, a, k)
         self.skipped = 0  # packets with NaN/inf values
@@ -170,9 +176,14 @@ class BeliefFilter(Transform):
             raise ValueError("measurement_ratio must be >= 0 and covariance_cap > 0.")
         bad = set(outputs) - {"variance", "age", "error"}
         if bad:
-            raise ValueError(f"Unknown outputs {sorted(bad)}; choose from 'variance', 'age', 'error'.")
+            raise ValueError(
+                f"Unknown outputs {sorted(bad)}; choose from 'variance', 'age', 'error'."
+            )
         self.layout, self.model, self.mode = layout, model, mode
-        self.measurement_ratio, self.covariance_cap = float(measurement_ratio), float(covariance_cap)
+        self.measurement_ratio, self.covariance_cap = (
+            float(measurement_ratio),
+            float(covariance_cap),
+        )
         self.outputs = tuple(outputs)
         self.keys = keys or ChannelKeys()
         self._streams = {g.group: _Streams(g) for g in layout.groups}
@@ -217,11 +228,17 @@ class BeliefFilter(Transform):
             dev = observation_spec[g.obs_key].device
             dtype = observation_spec[g.obs_key].dtype
             if "variance" in self.outputs:
-                observation_spec[g.key("belief_var")] = Unbounded((*lead, g.comm_dim), dtype=dtype, device=dev)
+                observation_spec[g.key("belief_var")] = Unbounded(
+                    (*lead, g.comm_dim), dtype=dtype, device=dev
+                )
             if "age" in self.outputs:
-                observation_spec[g.key("belief_age")] = Unbounded((*lead, g.n_blocks), dtype=torch.long, device=dev)
+                observation_spec[g.key("belief_age")] = Unbounded(
+                    (*lead, g.n_blocks), dtype=torch.long, device=dev
+                )
             if "error" in self.outputs:
-                observation_spec[g.key("belief_error")] = Unbounded((*lead, g.comm_dim), dtype=dtype, device=dev)
+                observation_spec[g.key("belief_error")] = Unbounded(
+                    (*lead, g.comm_dim), dtype=dtype, device=dev
+                )
         return observation_spec
 
     # ------------------------------------------------------------------ helpers
@@ -258,16 +275,25 @@ class BeliefFilter(Transform):
         if self.mode == "standalone":
             return torch.where(upd, z, x), torch.where(upd, R, P)
         denom = P + R
-        gain = torch.where(denom > 0, P / denom.clamp_min(torch.finfo(P.dtype).tiny), torch.ones_like(P))
+        gain = torch.where(
+            denom > 0, P / denom.clamp_min(torch.finfo(P.dtype).tiny), torch.ones_like(P)
+        )
         return torch.where(upd, x + gain * (z - x), x), torch.where(upd, (1 - gain) * P, P)
 
     # ------------------------------------------------------------------ reset
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
         for g in self.layout.groups:
-            z, zmask, t, (n, a, m) = self._read(g, tensordict_reset)
+            z, _, _, (n, a, m) = self._read(g, tensordict_reset)
             streams = self._streams[g.group]
             q, R = self._noise(g, z.device, z.dtype, n, a)
             x0 = z[-1]  # the reset packet (stamp 0) sits in the newest window slot
+            # A non-finite reset packet starts the stream at 0 with the largest covariance, so the
+            # first valid packet is trusted fully; it is counted like any skipped packet.
+            bad = ~torch.isfinite(x0).all(-1, keepdim=True)
+            x0 = torch.where(bad, torch.zeros_like(x0), x0)
+            P0 = torch.where(bad, self.covariance_cap * q, R)
             h0 = self.model.init_hidden(x0)
             st = self._state.get(g.group)
             if st is None or st.shape != (n, a, streams.k) or st.x.device != z.device:
@@ -281,7 +307,8 @@ class BeliefFilter(Transform):
             p = st.ring
             s1 = smask.view(-1, 1)
             st.x[p] = torch.where(s1, x0, st.x[p])
-            st.P[p] = torch.where(s1, R, st.P[p])
+            st.P[p] = torch.where(s1, P0, st.P[p])
+            st.skipped += int((bad.squeeze(-1) & smask).sum())
             st.h[p] = torch.where(s1, h0, st.h[p])
             st.zmask &= ~smask.view(1, -1)
             st.newest = st.newest.masked_fill(smask, 0)
@@ -293,7 +320,9 @@ class BeliefFilter(Transform):
         for g in self.layout.groups:
             st = self._state.get(g.group)
             if st is None:
-                raise RuntimeError("BeliefFilter: step called before reset; call env.reset() first.")
+                raise RuntimeError(
+                    "BeliefFilter: step called before reset; call env.reset() first."
+                )
             self._advance(g, st, next_tensordict)
             n, a, _ = st.shape
             self._write(g, st, next_tensordict, n, a)
@@ -318,7 +347,7 @@ class BeliefFilter(Transform):
         # store this step's packets at their stamps
         st.z[slots] = torch.where(zmask.unsqueeze(-1), z, st.z[slots])
         st.zmask[slots] |= zmask
-        new_stamp = (t.view(1, n) - (m - 1) + torch.arange(m, device=dev).view(m, 1))  # [M, N]
+        new_stamp = t.view(1, n) - (m - 1) + torch.arange(m, device=dev).view(m, 1)  # [M, N]
         stamp_s = new_stamp.repeat_interleave(a * st.shape[2], dim=1)  # [M, S]
         newest = torch.where(zmask, stamp_s, -1).amax(0)
         st.newest = torch.maximum(st.newest, newest)
@@ -363,7 +392,9 @@ class BeliefFilter(Transform):
             td.set(g.key("belief_error"), err.reshape(*lead, -1))
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        raise RuntimeError("BeliefFilter is stateful and only runs inside an env, after a DelayChannel.")
+        raise RuntimeError(
+            "BeliefFilter is stateful and only runs inside an env, after a DelayChannel."
+        )
 
     forward = _call
 
