@@ -73,7 +73,7 @@ def main() -> None:
             g = layout["agents"]
             shown = td["next", "agents", "observation"][..., g.comm_index]
             truth = td["next", "agents", "true_observation"][..., g.comm_index]
-            sq_err += ((shown - truth) ** 2)[live].sum().item()
+            sq_err += (g.wrap_difference(shown - truth) ** 2)[live].sum().item()
             ages += td["next", "agents", "block_age"][live].float().sum().item()
             count += int(live.sum()) * g.n_agents
         mean = sum(per_seed) / len(per_seed)

@@ -4,6 +4,7 @@ Example:
     >>> from torchrl_delay.filtering import BeliefFilter, DampedKinematic, ZeroOrderHold
 """
 
+from torchrl_delay.filtering.calibration import one_step_error
 from torchrl_delay.filtering.models import (
     DampedKinematic,
     DiagonalLinear,
@@ -12,4 +13,11 @@ from torchrl_delay.filtering.models import (
 )
 from torchrl_delay.filtering.transform import BeliefFilter
 
-__all__ = ["BeliefFilter", "DampedKinematic", "DiagonalLinear", "TransitionModel", "ZeroOrderHold"]
+__all__ = [
+    "BeliefFilter",
+    "DampedKinematic",
+    "DiagonalLinear",
+    "TransitionModel",
+    "ZeroOrderHold",
+    "one_step_error",
+]

@@ -100,6 +100,8 @@ class _Streams:
         self.valid = (index < g.comm_dim).view(-1)
         self.valid_index = self.valid.nonzero().squeeze(-1)  # positions in [K*D] of the C features
         self.equal = len(set(sizes)) == 1
+        self.period = self.to_streams(g.comm_period)  # [K, D], 0 for non-circular (and padding)
+        self.circular = bool((self.period > 0).any())
 
     def to_streams(self, comm: torch.Tensor) -> torch.Tensor:
         """``[..., C]`` → ``[..., K, D]``."""
@@ -269,16 +271,25 @@ class BeliefFilter(Transform):
     def _block_ids(self, n, a, k, device):
         return torch.arange(k, device=device).repeat(n * a)
 
-    def _kalman(self, x, P, z, has_z, R):
-        """Elementwise Kalman update with H = I where ``has_z``; the standalone mode resets to ``z``."""
+    def _kalman(self, x, P, z, has_z, R, period):
+        """Elementwise Kalman update with H = I where ``has_z``; the standalone mode resets to ``z``.
+
+        For circular features (``period > 0``) the innovation is wrapped, so the state stays continuous
+        (unwrapped) across the jump of the observed angle.
+        """
         upd = has_z.unsqueeze(-1)
+        innovation = z - x
+        if period is not None:
+            safe = torch.where(period > 0, period, torch.ones_like(period))
+            wrapped = torch.remainder(innovation + safe / 2, safe) - safe / 2
+            innovation = torch.where(period > 0, wrapped, innovation)
         if self.mode == "standalone":
-            return torch.where(upd, z, x), torch.where(upd, R, P)
+            return torch.where(upd, x + innovation, x), torch.where(upd, R, P)
         denom = P + R
         gain = torch.where(
             denom > 0, P / denom.clamp_min(torch.finfo(P.dtype).tiny), torch.ones_like(P)
         )
-        return torch.where(upd, x + gain * (z - x), x), torch.where(upd, (1 - gain) * P, P)
+        return torch.where(upd, x + gain * innovation, x), torch.where(upd, (1 - gain) * P, P)
 
     # ------------------------------------------------------------------ reset
     def _reset(
@@ -335,6 +346,10 @@ class BeliefFilter(Transform):
         q, R = self._noise(g, dev, z.dtype, n, a)
         cap = self.covariance_cap * q
         blocks = self._block_ids(n, a, st.shape[2], dev)
+        streams = self._streams[g.group]
+        period = None
+        if streams.circular:
+            period = streams.period.to(dev, z.dtype).expand(n * a, -1, -1).reshape(-1, streams.d)
         # skip packets that carry NaN/inf: they never reach the state
         finite = torch.isfinite(z).all(-1)
         bad = zmask & ~finite
@@ -363,7 +378,7 @@ class BeliefFilter(Transform):
             jac = self.model.jacobian_diag(x_prev, h_prev, blocks)
             P_pred = P_prev + q if jac is None else jac * jac * P_prev + q
             P_pred = torch.minimum(P_pred, cap)
-            x_new, P_new = self._kalman(x_pred, P_pred, st.z[slot], st.zmask[slot], R)
+            x_new, P_new = self._kalman(x_pred, P_pred, st.z[slot], st.zmask[slot], R, period)
             act = active.unsqueeze(-1)
             st.x[slot] = torch.where(act, x_new, st.x[slot])
             st.P[slot] = torch.where(act, P_new, st.P[slot])
@@ -374,6 +389,9 @@ class BeliefFilter(Transform):
         streams = self._streams[g.group]
         p = st.ring
         est = streams.to_comm(st.x[p].view(n, a, streams.k, streams.d))  # [N, A, C]
+        if streams.circular:  # back to the observed range [0, period)
+            per = g.comm_period.to(est.device, est.dtype)
+            est = torch.where(per > 0, torch.remainder(est, torch.where(per > 0, per, 1.0)), est)
         obs = td.get(g.obs_key)
         lead = obs.shape[:-1]
         flat_obs = obs.reshape(n, a, obs.shape[-1])
@@ -388,7 +406,7 @@ class BeliefFilter(Transform):
             td.set(g.key("belief_age"), age.reshape(*lead, -1))
         if "error" in self.outputs:
             truth = td.get(g.key(self.keys.true_observation)).reshape(n, a, -1)
-            err = est - g.to_absolute(truth)
+            err = g.wrap_difference(est - g.to_absolute(truth))
             td.set(g.key("belief_error"), err.reshape(*lead, -1))
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:

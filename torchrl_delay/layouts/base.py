@@ -81,12 +81,16 @@ class Segment:
         anchor: for a relative segment, the index of the first of the receiver's own position
             features (``size`` of them, all local). ``None`` makes the segment absolute.
         sign: ``+1`` if the observation holds ``x - anchor``, ``-1`` if it holds ``anchor - x``.
+        period: for a circular (angle) feature, its period (``math.pi`` for VMAS' ``rot % pi``): a
+            filter then wraps innovations and errors to ``(-period/2, period/2]`` and returns estimates
+            in ``[0, period)``. ``None`` for ordinary features. Only for absolute segments.
     """
 
     start: int
     size: int
     anchor: int | None = None
     sign: int = 1
+    period: float | None = None
 
     def __post_init__(self) -> None:
         if self.size <= 0 or self.start < 0:
@@ -97,6 +101,10 @@ class Segment:
             raise LayoutError(f"Segment sign must be +1 or -1, got {self.sign}.")
         if self.anchor is not None and self.anchor < 0:
             raise LayoutError(f"Segment anchor must be a feature index >= 0, got {self.anchor}.")
+        if self.period is not None and (self.period <= 0 or self.anchor is not None):
+            raise LayoutError(
+                "A periodic segment needs period > 0 and an absolute frame (no anchor)."
+            )
 
     @property
     def frame(self) -> Frame:
@@ -173,6 +181,7 @@ class GroupLayout:
     comm_block: torch.Tensor = field(init=False, repr=False, compare=False)
     comm_anchor: torch.Tensor = field(init=False, repr=False, compare=False)
     comm_sign: torch.Tensor = field(init=False, repr=False, compare=False)
+    comm_period: torch.Tensor = field(init=False, repr=False, compare=False)
     feature_block: torch.Tensor = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -224,7 +233,7 @@ class GroupLayout:
             clash = [owner[i] for i in range(start, start + size) if i in owner]
             if clash:
                 raise LayoutError(f"{where}: local feature {name!r} overlaps block {clash[0]!r}.")
-        comm_index, comm_block, comm_anchor, comm_sign = [], [], [], []
+        comm_index, comm_block, comm_anchor, comm_sign, comm_period = [], [], [], [], []
         for k, block in enumerate(self.blocks):
             for seg in block.segments:
                 for j, i in enumerate(seg.features):
@@ -232,6 +241,7 @@ class GroupLayout:
                     comm_block.append(k)
                     comm_anchor.append(-1 if seg.anchor is None else seg.anchor + j)
                     comm_sign.append(float(seg.sign))
+                    comm_period.append(0.0 if seg.period is None else float(seg.period))
         feature_block = torch.full((self.obs_dim,), -1, dtype=torch.long)
         feature_block[torch.tensor(comm_index, dtype=torch.long)] = torch.tensor(
             comm_block, dtype=torch.long
@@ -240,6 +250,7 @@ class GroupLayout:
         object.__setattr__(self, "comm_block", torch.tensor(comm_block, dtype=torch.long))
         object.__setattr__(self, "comm_anchor", torch.tensor(comm_anchor, dtype=torch.long))
         object.__setattr__(self, "comm_sign", torch.tensor(comm_sign))
+        object.__setattr__(self, "comm_period", torch.tensor(comm_period))
         object.__setattr__(self, "feature_block", feature_block)
 
     # ------------------------------------------------------------------ description
@@ -305,6 +316,16 @@ class GroupLayout:
         out = obs.clone()
         out[..., index] = value.to(obs.dtype)
         return out
+
+    def wrap_difference(self, diff: torch.Tensor) -> torch.Tensor:
+        """A difference of communicated vectors ``[..., C]`` with circular features wrapped to
+        ``[-period/2, period/2)``; other features unchanged."""
+        period = self.comm_period.to(diff.device, diff.dtype)
+        if not bool((period > 0).any()):
+            return diff
+        safe = torch.where(period > 0, period, torch.ones_like(period))
+        wrapped = torch.remainder(diff + safe / 2, safe) - safe / 2
+        return torch.where(period > 0, wrapped, diff)
 
     # ------------------------------------------------------------------ validation
     def validate(self, observation_spec: Composite) -> None:

@@ -8,7 +8,9 @@
 Own position and velocity are local. The package and the line are remote objects whose state reaches
 each agent as one packet stream per object (RDC's per-entity blocks): ``package`` = (relative position,
 position to goal, velocity), ``line`` = (relative position, velocity, angular velocity, rotation).
-Relative positions are ``own - entity`` (``sign=-1``), anchored on the own position.
+Relative positions are ``own - entity`` (``sign=-1``), anchored on the own position. The line's
+rotation is observed modulo π, so it is declared circular (``period=math.pi``): a filter wraps its
+innovations instead of extrapolating across the jump from π to 0.
 
 **buzz_wire** (obs 6 per agent: own pos, own vel, own - goal). The native observation holds nothing
 another agent sends. *Decision*: the task is wrapped by
@@ -22,6 +24,8 @@ augmented observation (10 features with 2 agents).
 """
 
 from __future__ import annotations
+
+import math
 
 from torchrl_delay.layouts.base import Block, GroupLayout, ObservationLayout, Segment
 from torchrl_delay.layouts.registry import register_layout
@@ -39,7 +43,12 @@ def balance_layout(n_agents: int = 3, group: str = "agents") -> ObservationLayou
     )
     line = Block(
         "line",
-        (Segment(6, 2, anchor=0, sign=-1), Segment(12, 2), Segment(14, 1), Segment(15, 1)),
+        (
+            Segment(6, 2, anchor=0, sign=-1),
+            Segment(12, 2),
+            Segment(14, 1),
+            Segment(15, 1, period=math.pi),  # rot % pi: circular
+        ),
         source="entity:line",
     )
     g = GroupLayout(
