@@ -365,3 +365,46 @@ def test_filter_on_vmas_specs_parallel_and_collector():
     td = penv.rollout(5, policy, break_when_any_done=False)
     penv.close()
     assert td["next", "agents", "belief_error"].shape == (2, 4, 5, 3, 12)
+
+
+def test_circular_feature_is_tracked_through_its_wrap():
+    import math
+
+    from torchrl_delay.layouts import Block, GroupLayout, Segment
+
+    def layout(period):
+        return GroupLayout(
+            group="agents",
+            obs_dim=4,
+            n_agents=2,
+            blocks=(Block("angle", (Segment(1, 1, period=period),)),),
+        )
+
+    def errors(period):
+        base = CountingMarlEnv(
+            batch=2, n_agents=2, obs_dim=4, signal=lambda t: torch.remainder(0.7 * t, math.pi)
+        )
+        g = layout(period)
+        env = TransformedEnv(
+            base,
+            Compose(
+                DelayChannel(g, FixedDelay(3)),
+                BeliefFilter(
+                    g,
+                    DampedKinematic(1.0),
+                    process_noise=0.01,
+                    measurement_ratio=0.0,
+                    outputs=("error",),
+                ),
+            ),
+        )
+        td = rollout(env, 30)
+        return td["next", "agents", "belief_error"][:, 5:], td["next", "agents", "observation"][
+            :, 5:, :, 1
+        ]
+
+    err, est = errors(math.pi)
+    assert err.abs().max() < 1e-4, "constant angular velocity: exact modulo pi, across the wraps"
+    assert ((est >= 0) & (est < math.pi)).all(), "estimates are returned in the observed range"
+    err_plain, _ = errors(None)
+    assert err_plain.abs().max() > 0.5, "without the period the wrap breaks the extrapolation"
