@@ -278,3 +278,16 @@ def test_without_packets_the_view_is_identical():
     assert ("next", "agents", "packets") not in b.keys(True)
     assert torch.equal(a["next", "agents", "observation"], b["next", "agents", "observation"])
     assert torch.equal(a["next", "agents", "block_age"], b["next", "agents", "block_age"])
+
+
+def test_more_bad_configurations_are_rejected_with_their_reason():
+    with pytest.raises(ValueError, match="period must be >= 1"):
+        DelayChannel(LAYOUT, FixedDelay(1), period=0)
+    with pytest.raises(KeyError, match="No delay model for group 'agents'"):
+        DelayChannel(LAYOUT, {"team": FixedDelay(1)})
+    with pytest.raises(ValueError, match=r"max_delay must be in \[0, 254\]"):
+        DelayChannel(LAYOUT, PoissonDelay(2.0), max_delay=300)
+    with pytest.raises(TypeError, match="must be a DelayModel"):
+        DelayChannel(LAYOUT, "fixed 3")
+    with pytest.raises(RuntimeError, match="only runs inside an env"):
+        DelayChannel(LAYOUT, FixedDelay(1))(CountingMarlEnv().reset())
