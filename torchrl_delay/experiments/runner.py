@@ -33,7 +33,7 @@ from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm import tqdm
 
-from torchrl_delay.channel import DelayChannel, ObservationNoise, feature_scale
+from torchrl_delay.channel import DelayChannel, ObservationNoise
 from torchrl_delay.envs import make_env, task_layout
 from torchrl_delay.experiments.evaluate import returns_from_rollout
 from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_setting
