@@ -1,1 +1,49 @@
-"""The GRU world model (issue 4): module, data, training."""
+"""The GRU world model (issue 4): module, data, training, checkpoints.
+
+* :class:`GRUWorldModel`: a residual GRU transition model over streams, a
+  :class:`~torchrl_delay.filtering.TransitionModel` for the :class:`~torchrl_delay.filtering.BeliefFilter`.
+* :func:`collect_streams`: delay-free rollouts → per-stream transitions in a replay buffer.
+* :func:`train_world_model`: slices from a ``SliceSampler``, early stopping, normalised MSE curves, ``Q``.
+* :func:`save_world_model` / :func:`load_world_model`: one validated checkpoint file.
+
+Example:
+    >>> from torchrl_delay.world_model import GRUWorldModel
+    >>> GRUWorldModel((6, 6)).hidden_dim
+    64
+"""
+
+from torchrl_delay.world_model.checkpoint import (
+    WorldModelCheckpointError,
+    load_world_model,
+    save_world_model,
+)
+from torchrl_delay.world_model.data import (
+    collect_streams,
+    make_stream_buffer,
+    rollout_to_streams,
+    sequences_to_streams,
+    unwrap_episodes,
+)
+from torchrl_delay.world_model.model import GRUWorldModel
+from torchrl_delay.world_model.train import (
+    evaluate_world_model,
+    open_loop_error,
+    split_by_trajectory,
+    train_world_model,
+)
+
+__all__ = [
+    "GRUWorldModel",
+    "WorldModelCheckpointError",
+    "collect_streams",
+    "evaluate_world_model",
+    "load_world_model",
+    "make_stream_buffer",
+    "open_loop_error",
+    "rollout_to_streams",
+    "save_world_model",
+    "sequences_to_streams",
+    "split_by_trajectory",
+    "train_world_model",
+    "unwrap_episodes",
+]

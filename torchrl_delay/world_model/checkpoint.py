@@ -1,0 +1,216 @@
+"""World-model checkpoints: one ``torch.save`` file, loaded with ``weights_only=True`` and validated.
+
+The file is a plain dict (only tensors, strings, numbers, lists, tuples, dicts, ``None``)::
+
+    {"format": "torchrl_delay.world_model", "format_version": 1, "task": "vmas/balance",
+     "group": "agents", "layout": <ObservationLayout(task, (group,)).identity()>,
+     "config": {"block_sizes": [...], "hidden_size": 64, "num_layers": 1},
+     "state_dict": {... weights, x/delta mean and std, valid, q ...}, "metadata": {...}}
+
+:func:`load_world_model` checks, in order: that the file is such a checkpoint, its format version, the
+task (if one is given), the block dimensions and then the layout identity of the group against the
+layout the caller uses (if one is given or can be derived from ``task``). The number of agents is not
+compared: the model works per stream, whatever the number of receivers.
+
+Example:
+    >>> import os, tempfile
+    >>> from torchrl_delay.envs import task_layout
+    >>> from torchrl_delay.world_model import GRUWorldModel, load_world_model, save_world_model
+    >>> layout = task_layout("vmas/balance")
+    >>> path = os.path.join(tempfile.mkdtemp(), "balance.pt")
+    >>> save_world_model(GRUWorldModel(layout["agents"].block_sizes, 8), path, "vmas/balance", layout)
+    >>> load_world_model(path, task="vmas/balance").block_sizes
+    (6, 6)
+    >>> load_world_model(path, task="vmas/buzz_wire")
+    Traceback (most recent call last):
+    ...
+    torchrl_delay.world_model.checkpoint.WorldModelCheckpointError: ...
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
+from torchrl_delay.world_model.data import resolve_group
+from torchrl_delay.world_model.model import GRUWorldModel
+
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "WorldModelCheckpointError",
+    "load_world_model",
+    "save_world_model",
+]
+
+FORMAT = "torchrl_delay.world_model"
+FORMAT_VERSION = 1
+
+
+class WorldModelCheckpointError(ValueError):
+    """A world-model checkpoint is unreadable or does not match the task/layout it is used with."""
+
+
+def _group_identity(task: str, g: GroupLayout) -> dict:
+    return ObservationLayout(task, (g,)).identity()["groups"][0]
+
+
+def save_world_model(
+    model: GRUWorldModel,
+    path: str | os.PathLike,
+    task: str,
+    layout: ObservationLayout | GroupLayout,
+    *,
+    group: str | None = None,
+    metadata: dict | None = None,
+) -> None:
+    """Write ``model`` for ``task`` and the layout's group (``group``, default the first) to ``path``.
+
+    ``metadata`` (JSON-like: numbers, strings, lists, dicts) is stored beside it, e.g. the training
+    summary.
+    """
+    g = resolve_group(layout, group)
+    if list(g.block_sizes) != list(model.block_sizes):
+        raise WorldModelCheckpointError(
+            f"the model's blocks {list(model.block_sizes)} do not match group {g.group!r} of the "
+            f"layout ({list(g.block_sizes)})."
+        )
+    payload = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "task": task,
+        "group": g.group,
+        "layout": _group_identity(task, g),
+        "config": model.config(),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "metadata": dict(metadata or {}),
+    }
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    torch.save(payload, path)
+
+
+def read_checkpoint(path: str | os.PathLike) -> dict:
+    """The raw checkpoint dict (``weights_only=True``), with the format and version checked."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as err:  # unpickling refused or a corrupt file
+        raise WorldModelCheckpointError(
+            f"{path}: not a readable world-model checkpoint ({type(err).__name__}: {err})."
+        ) from err
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise WorldModelCheckpointError(
+            f"{path}: not a world-model checkpoint (no format tag {FORMAT!r}); write one with "
+            f"save_world_model or benchmarks/train_world_model.py."
+        )
+    version = ckpt.get("format_version")
+    if version != FORMAT_VERSION:
+        raise WorldModelCheckpointError(
+            f"{path}: checkpoint format version {version!r}, this code reads version "
+            f"{FORMAT_VERSION}. Retrain it with benchmarks/train_world_model.py, or load it with the "
+            f"torchrl_delay version that wrote it."
+        )
+    return ckpt
+
+
+def _compare_layout(path, ckpt: dict, g: GroupLayout) -> None:
+    config = ckpt["config"]
+    sizes = list(config["block_sizes"])
+    if sizes != list(g.block_sizes):
+        raise WorldModelCheckpointError(
+            f"{path}: the model was trained on {len(sizes)} blocks of sizes {sizes} (K={len(sizes)}, "
+            f"D={max(sizes)}) but group {g.group!r} of the layout has {g.n_blocks} blocks of sizes "
+            f"{list(g.block_sizes)} (K={g.n_blocks}, D={max(g.block_sizes)}). Build the layout with "
+            f"the task options the model was trained with (task_layout(task, ...)) or retrain the "
+            f"model for this layout."
+        )
+    want = ckpt["layout"]
+    have = _group_identity(ckpt["task"], g)
+    problems = []
+    if want.get("group") != have["group"]:
+        problems.append(f"group {want.get('group')!r} vs {have['group']!r}")
+    if want.get("obs_dim") != have["obs_dim"]:
+        problems.append(f"obs_dim {want.get('obs_dim')} vs {have['obs_dim']}")
+    for i, (a, b) in enumerate(zip(want.get("blocks", []), have["blocks"])):
+        if _plain(a) != _plain(b):
+            problems.append(f"block {i}: {_describe(a)} vs {_describe(b)}")
+    if problems:
+        raise WorldModelCheckpointError(
+            f"{path}: the layout differs from the one the model was trained with (checkpoint vs "
+            f"yours): " + "; ".join(problems) + ". Pass the layout the model was trained with "
+            "(same block order, features and frames), or retrain the model for this layout."
+        )
+
+
+def _plain(obj):
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def _describe(block: dict) -> str:
+    segs = ", ".join(
+        f"[{s['start']}:{s['start'] + s['size']}]"
+        + ("" if s.get("anchor") is None else f"@{s['anchor']}")
+        + ("" if s.get("period") is None else f"%{s['period']:.3g}")
+        for s in block.get("segments", [])
+    )
+    return f"{block.get('name')!r} ({segs}, source {_plain(block.get('source'))})"
+
+
+def load_world_model(
+    path: str | os.PathLike,
+    task: str | None = None,
+    layout: ObservationLayout | GroupLayout | None = None,
+) -> GRUWorldModel:
+    """Load a :class:`GRUWorldModel` written by :func:`save_world_model`, in eval mode.
+
+    Args:
+        path: the checkpoint file.
+        task: if given, must be the checkpoint's task; also gives the default layout
+            (``task_layout(task)``) when ``layout`` is ``None``.
+        layout: the layout the model will be used with (an :class:`ObservationLayout`, whose group of
+            the checkpoint's name is compared, or a :class:`GroupLayout`).
+
+    Raises:
+        WorldModelCheckpointError: not a checkpoint, another format version, another task, other
+            block dimensions or another layout; the message says what differs and how to fix it.
+    """
+    ckpt = read_checkpoint(path)
+    if task is not None and task != ckpt["task"]:
+        raise WorldModelCheckpointError(
+            f"{path}: this world model was trained for task {ckpt['task']!r}, not {task!r}. Train one "
+            f"for {task!r} (python benchmarks/train_world_model.py --task {task}) or pass the "
+            f"checkpoint of {task!r}."
+        )
+    if layout is None and task is not None:
+        from torchrl_delay.envs import task_layout
+
+        layout = task_layout(task)
+    if layout is not None:
+        if isinstance(layout, ObservationLayout):
+            names = [g.group for g in layout.groups]
+            if ckpt["group"] not in names:
+                raise WorldModelCheckpointError(
+                    f"{path}: the model is for group {ckpt['group']!r}, the layout has groups {names}."
+                )
+            layout = layout[ckpt["group"]]
+        _compare_layout(path, ckpt, layout)
+    config = ckpt["config"]
+    model = GRUWorldModel(
+        config["block_sizes"], hidden_size=config["hidden_size"], num_layers=config["num_layers"]
+    )
+    try:
+        model.load_state_dict(ckpt["state_dict"])
+    except RuntimeError as err:
+        raise WorldModelCheckpointError(
+            f"{path}: the weights do not fit the stored configuration {config} ({err})."
+        ) from err
+    model.metadata = ckpt.get("metadata", {})
+    return model.eval()

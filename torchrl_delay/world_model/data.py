@@ -1,0 +1,340 @@
+"""Training data for the world model: delay-free rollouts cut into per-stream sequences.
+
+A delay-free env (the task's base env with a zero-delay :class:`~torchrl_delay.channel.DelayChannel`,
+so ``true_observation`` exists and equals ``observation``) is run by a torchrl
+:class:`~torchrl.collectors.Collector`; the policy acts on the true observation. Each group's
+communicated vector (absolute coordinates, :meth:`~torchrl_delay.layouts.GroupLayout.to_absolute`) is
+split into per-block streams ``[K, D]`` exactly as the belief filter does (``_Streams``: padded to the
+largest block), circular features are unwrapped along each episode (as
+:func:`~torchrl_delay.filtering.one_step_error` and the filter's state do), and every stream becomes a
+run of transitions in a :class:`~torchrl.data.TensorDictReplayBuffer` over a
+:class:`~torchrl.data.LazyTensorStorage`, one episode after the other, in time order:
+
+========================  ==========  ===========================================================
+key                       shape       meaning
+========================  ==========  ===========================================================
+``("stream", "x")``       ``[D]``     block features at ``t`` (absolute, unwrapped, zero padding)
+``("next","stream","x")`` ``[D]``     the same at ``t + 1``
+``("stream", "block")``   ``[]``      block index ``k``
+``("stream", "receiver")````[]``      receiving agent
+``("stream", "is_init")`` ``[]``      first transition of the stream's episode
+``("stream","env_episode")`` ``[]``   the env-level episode (collector trajectory id)
+``"episode"``             ``[]``      unique id per (env episode, receiver, block): the ``traj_key``
+``("next", "done")``      ``[1]``     last transition of the episode (terminal, or cut at the end
+                                      of the collection)
+``("next","truncated")``  ``[1]``     the episode was cut by the end of the collected data
+========================  ==========  ===========================================================
+
+*Decision* (``dedupe_sources=True``): a block whose source (``"entity:package"``, ``"agent:agent_1"``)
+is the same for several receivers holds the same absolute values for all of them (VMAS balance: the
+three agents see one package), so only the first receiver's stream is kept. That removes exact
+duplicates (3x less data on balance) and keeps the train/validation split honest; ``"self"`` sources
+(a receiver's own delayed sensor) are never merged.
+
+Example:
+    >>> buffer = collect_streams("vmas/balance", num_envs=2, frames=2 * 10, max_steps=10, seed=0)
+    >>> len(buffer), buffer[:]["stream", "x"].shape  # 2 envs x 10 steps x 2 blocks (one receiver)
+    (40, torch.Size([40, 6]))
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from torchrl_delay.filtering.transform import _Streams
+from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
+
+__all__ = [
+    "collect_streams",
+    "make_stream_buffer",
+    "resolve_group",
+    "rollout_to_streams",
+    "sequences_to_streams",
+    "unwrap_episodes",
+]
+
+
+def resolve_group(layout: ObservationLayout | GroupLayout, group: str | None = None) -> GroupLayout:
+    """The :class:`GroupLayout` of ``group`` (default: the first group of the layout)."""
+    if isinstance(layout, GroupLayout):
+        if group is not None and group != layout.group:
+            raise ValueError(f"group {group!r} asked but the layout is for group {layout.group!r}.")
+        return layout
+    if group is None:
+        return layout.groups[0]
+    return layout[group]
+
+
+def unwrap_episodes(comm: torch.Tensor, starts: torch.Tensor, layout: GroupLayout) -> torch.Tensor:
+    """Unwrap the circular features of ``comm`` ``[N, T, ..., C]`` along time, restarting at episodes.
+
+    ``starts`` ``[N, T]`` is ``True`` at the first step of each episode (and should be at ``t = 0``).
+    Within an episode each step moves by the wrapped difference, so a circular feature is continuous;
+    at an episode start it is the observed value again (what the filter starts from).
+
+    Example:
+        >>> import math, torch
+        >>> from torchrl_delay.layouts import Block, GroupLayout, Segment
+        >>> g = GroupLayout("a", 1, 1, (Block("rot", (Segment(0, 1, period=math.pi),)),))
+        >>> obs = torch.tensor([[3.0, 0.1, 0.2, 3.0]]).view(1, 4, 1)
+        >>> starts = torch.tensor([[True, False, True, False]])
+        >>> unwrap_episodes(obs, starts, g).view(-1)  # 0.1 follows 3.0 across the jump; restarts at 2
+        tensor([ 3.0000,  3.2416,  0.2000, -0.1416])
+    """
+    period = layout.comm_period.to(comm.device, comm.dtype)
+    if not bool((period > 0).any()) or comm.shape[1] < 2:
+        return comm
+    raw = comm[:, 1:] - comm[:, :-1]
+    inc = layout.wrap_difference(raw) - raw  # multiples of the period
+    extra = (1,) * (comm.dim() - 2)
+    inc = torch.where(starts[:, 1:].view(*starts[:, 1:].shape, *extra), torch.zeros_like(inc), inc)
+    cum = torch.cat([torch.zeros_like(comm[:, :1]), inc.cumsum(1)], 1)  # offset since t = 0
+    t = torch.arange(comm.shape[1], device=comm.device).expand_as(starts)
+    start_t = torch.where(starts, t, torch.zeros_like(t)).cummax(1).values  # start of the episode
+    index = start_t.view(*start_t.shape, *extra).expand_as(cum)
+    offset = cum - torch.gather(cum, 1, index)
+    safe = torch.where(period > 0, period, torch.ones_like(period))
+    offset = torch.where(period > 0, torch.round(offset / safe) * safe, torch.zeros_like(offset))
+    return comm + offset
+
+
+def rollout_to_streams(
+    td: TensorDictBase,
+    layout: ObservationLayout | GroupLayout,
+    group: str | None = None,
+    *,
+    obs_name: str = "true_observation",
+    traj_ids: torch.Tensor | None = None,
+    dedupe_sources: bool = True,
+    keep_last_fraction: float = 1.0,
+) -> TensorDict:
+    """Per-stream transitions (see the module docstring) from a delay-free rollout ``td`` ``[N, T]``.
+
+    Args:
+        td: a rollout or concatenated collector batches, time along dim 1; ``(group, obs_name)`` and
+            ``("next", group, obs_name)`` hold the true observations ``[N, T, A, F]``.
+        layout: the task layout; ``group`` selects the group (default: the first).
+        obs_name: the observation entry (``"true_observation"``, or ``"observation"`` for a bare env).
+        traj_ids: ``[N, T]`` env-level episode ids (default: ``("collector", "traj_ids")`` if present,
+            else derived from ``("next", "done")``).
+        dedupe_sources: keep one receiver per shared block source (module docstring).
+        keep_last_fraction: keep only the last fraction of the time steps (the paper trains on data
+            from late in policy training); an episode cut at the start begins at the first kept step.
+    """
+    g = resolve_group(layout, group)
+    if not 0.0 < keep_last_fraction <= 1.0:
+        raise ValueError(f"keep_last_fraction must be in (0, 1], got {keep_last_fraction}.")
+    if td.batch_dims != 2:
+        raise ValueError(f"expected a rollout of batch [N, T], got batch size {td.batch_size}.")
+    key = g.key(obs_name)
+    obs, nxt = td.get(key), td.get(("next", *_tuple(key)))
+    if g.n_agents is None:
+        obs, nxt = obs.unsqueeze(-2), nxt.unsqueeze(-2)
+    n, t, a = obs.shape[:3]
+    done = td.get(("next", "done")).reshape(n, t, -1).any(-1)
+    if traj_ids is None:
+        traj_ids = td.get(("collector", "traj_ids"), None)
+    if traj_ids is None:  # a new episode after every done
+        shifted = torch.cat([torch.zeros_like(done[:, :1]), done[:, :-1]], 1)
+        traj_ids = shifted.long().cumsum(1) + torch.arange(n).view(n, 1) * (t + 1)
+    traj_ids = traj_ids.reshape(n, t).long()
+    cut = t - max(1, math.ceil(keep_last_fraction * t))
+    obs, nxt, done, traj_ids = obs[:, cut:], nxt[:, cut:], done[:, cut:], traj_ids[:, cut:]
+    t = obs.shape[1]
+    starts = torch.ones(n, t, dtype=torch.bool)
+    starts[:, 1:] = traj_ids[:, 1:] != traj_ids[:, :-1]
+    # absolute frame, circular features unwrapped along each episode; next = x + wrapped step
+    x_abs = g.to_absolute(obs.float())  # [N, T, A, C]
+    n_abs = g.to_absolute(nxt.float())
+    x_abs = unwrap_episodes(x_abs, starts, g)
+    period = g.comm_period.to(x_abs.dtype)
+    if bool((period > 0).any()):
+        n_abs = torch.where(period > 0, x_abs + g.wrap_difference(n_abs - x_abs), n_abs)
+    streams = _Streams(g)
+    xs, ns = streams.to_streams(x_abs), streams.to_streams(n_abs)  # [N, T, A, K, D]
+    keep = torch.ones(a, streams.k, dtype=torch.bool)
+    if dedupe_sources:
+        for k, block in enumerate(g.blocks):
+            seen: set[str] = set()
+            for i in range(a):
+                src = block.source_of(i)
+                if src != "self" and src in seen:
+                    keep[i, k] = False
+                seen.add(src)
+    # stream-major order [N, A, K, T]: every stream's episodes are contiguous runs in time order
+    xs = xs.permute(0, 2, 3, 1, 4)[:, keep]  # [N, S', T, D]
+    ns = ns.permute(0, 2, 3, 1, 4)[:, keep]
+    receiver, block = keep.nonzero(as_tuple=True)
+    s = int(receiver.numel())
+    shape = (n, s, t)
+    env_ep = traj_ids.view(n, 1, t).expand(shape)
+    episode = env_ep * (a * streams.k) + (receiver * streams.k + block).view(1, s, 1)
+    truncated = torch.zeros(n, t, dtype=torch.bool)
+    truncated[:, -1] = ~done[:, -1]
+    out = TensorDict(
+        {
+            "episode": episode,
+            "stream": {
+                "x": xs,
+                "block": block.view(1, s, 1).expand(shape),
+                "receiver": receiver.view(1, s, 1).expand(shape),
+                "is_init": starts.view(n, 1, t).expand(shape),
+                "env_episode": env_ep,
+            },
+            "next": {
+                "stream": {"x": ns},
+                "done": (done | truncated).view(n, 1, t, 1).expand(*shape, 1),
+                "truncated": truncated.view(n, 1, t, 1).expand(*shape, 1),
+            },
+        },
+        batch_size=shape,
+    )
+    return out.reshape(-1).contiguous()
+
+
+def sequences_to_streams(states: torch.Tensor, block: torch.Tensor, first_episode: int = 0):
+    """Transitions from whole episodes of states ``[B, T + 1, D]`` (one episode per row).
+
+    ``block`` ``[B]`` gives each row's block. Handy for synthetic systems (tests, known dynamics).
+
+    Example:
+        >>> import torch
+        >>> td = sequences_to_streams(torch.arange(8.0).view(2, 4, 1), torch.tensor([0, 0]))
+        >>> td["stream", "x"].view(-1).tolist(), td["next", "stream", "x"].view(-1).tolist()
+        ([0.0, 1.0, 2.0, 4.0, 5.0, 6.0], [1.0, 2.0, 3.0, 5.0, 6.0, 7.0])
+    """
+    b, t1, _ = states.shape
+    t = t1 - 1
+    shape = (b, t)
+    ids = torch.arange(first_episode, first_episode + b).view(b, 1).expand(shape)
+    init = torch.zeros(shape, dtype=torch.bool)
+    init[:, 0] = True
+    done = torch.zeros(*shape, 1, dtype=torch.bool)
+    done[:, -1] = True
+    td = TensorDict(
+        {
+            "episode": ids,
+            "stream": {
+                "x": states[:, :-1].float(),
+                "block": block.long().view(b, 1).expand(shape),
+                "receiver": torch.zeros(shape, dtype=torch.long),
+                "is_init": init,
+                "env_episode": ids,
+            },
+            "next": {
+                "stream": {"x": states[:, 1:].float()},
+                "done": done,
+                "truncated": torch.zeros_like(done),
+            },
+        },
+        batch_size=shape,
+    )
+    return td.reshape(-1).contiguous()
+
+
+def make_stream_buffer(transitions: TensorDictBase, sampler=None) -> TensorDictReplayBuffer:
+    """A replay buffer over a :class:`~torchrl.data.LazyTensorStorage` holding ``transitions`` in order."""
+    n = transitions.shape[0]
+    kwargs = {} if sampler is None else {"sampler": sampler}
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(max(n, 1)), **kwargs)
+    if n:
+        buffer.extend(transitions)
+    return buffer
+
+
+def _policy(task: str, policy, group_key) -> TensorDictModuleBase | None:
+    if policy is None or policy == "random":
+        return None
+    if policy == "heuristic":
+        family, scenario = task.split("/", 1)
+        if family != "vmas":
+            raise ValueError(f"policy='heuristic' exists for VMAS tasks only, not {task!r}.")
+        from torchrl_delay.policies import VmasHeuristicPolicy
+
+        return VmasHeuristicPolicy(
+            scenario, obs_key=group_key("true_observation"), action_key=group_key("action")
+        )
+    return policy
+
+
+def collect_streams(
+    task: str,
+    policy=None,
+    num_envs: int = 32,
+    frames: int = 32 * 100,
+    seed: int = 0,
+    max_steps: int = 100,
+    *,
+    group: str | None = None,
+    keep_last_fraction: float = 1.0,
+    dedupe_sources: bool = True,
+    progress: bool = False,
+    **task_kwargs,
+) -> TensorDictReplayBuffer:
+    """Run delay-free rollouts of ``task`` and return the per-stream transitions as a replay buffer.
+
+    Args:
+        task: a task of :func:`~torchrl_delay.envs.make_env`.
+        policy: ``None``/``"random"`` (uniform actions from the spec), ``"heuristic"`` (the VMAS
+            scenario's heuristic on the true observation), or a TensorDict module reading the group's
+            ``observation`` or ``true_observation`` (identical here: the env is delay-free).
+        num_envs: parallel envs (the VMAS batch, or PettingZoo instances in a ``SerialEnv``).
+        frames: env steps collected in total (summed over envs), rounded up to whole batches of
+            ``num_envs * max_steps``.
+        seed: seed of the env and of the torch RNG (random actions).
+        max_steps: episode length.
+        group: the group whose streams are recorded (default: the layout's first).
+        keep_last_fraction, dedupe_sources: see :func:`rollout_to_streams`.
+        progress: show a progress bar.
+        **task_kwargs: passed to ``make_env`` and ``task_layout``.
+    """
+    from torchrl.collectors import Collector
+    from torchrl.envs import TransformedEnv
+    from tqdm.auto import tqdm
+
+    from torchrl_delay.channel import DelayChannel, FixedDelay
+    from torchrl_delay.envs import make_env, task_layout
+
+    layout = task_layout(task, **task_kwargs)
+    g = resolve_group(layout, group)
+    torch.manual_seed(seed)
+    env = TransformedEnv(
+        make_env(task, num_envs=num_envs, seed=seed, max_steps=max_steps, **task_kwargs),
+        DelayChannel(layout, FixedDelay(0), emit_packets=False),
+    )
+    per_batch = env.batch_size.numel() * max_steps
+    total = math.ceil(frames / per_batch) * per_batch
+    collector = Collector(
+        env,
+        _policy(task, policy, g.key),
+        frames_per_batch=per_batch,
+        total_frames=total,
+        auto_register_policy_transforms=False,
+    )
+    batches = []
+    with torch.no_grad():
+        for batch in tqdm(
+            collector, total=total // per_batch, disable=not progress, desc="collect"
+        ):
+            batches.append(batch.reshape(-1, batch.shape[-1]))
+    collector.shutdown()
+    env.close(raise_if_closed=False)  # the collector may have closed it already
+    td = torch.cat(batches, 1)  # [N, T_total]: consecutive batches continue each env in time
+    return make_stream_buffer(
+        rollout_to_streams(
+            td,
+            g,
+            obs_name="true_observation",
+            dedupe_sources=dedupe_sources,
+            keep_last_fraction=keep_last_fraction,
+        )
+    )
+
+
+def _tuple(key) -> tuple:
+    return (key,) if isinstance(key, str) else tuple(key)

@@ -1,0 +1,261 @@
+"""The GRU world model: a residual recurrent transition model over streams.
+
+One *stream* is one (environment, receiver, block): the block's features in absolute coordinates,
+padded to ``D`` (the group's largest block). One network serves every block of a group: its input is
+the normalised state and a one-hot of the block index, its output the normalised increment::
+
+    x_next = x + Δ,   Δ = σ_Δ[k] ⊙ head(GRU([norm_k(x), onehot(k)], h)) + μ_Δ[k]
+
+with per-block, per-feature input statistics ``(μ_x, σ_x)`` and increment statistics ``(μ_Δ, σ_Δ)``
+(buffers ``[K, D]``, std floored at ``1e-6``; padded features have mean 0, std 1 and ``Δ = 0``).
+``head`` is ``LayerNorm → Linear`` as in the authors' reference code.
+
+*Decision*: the recurrent core is one ``nn.GRU(batch_first=True)`` of ``num_layers`` layers. The
+filter's per-step call is a length-1 sequence over all streams at once (one batched call per step,
+whatever the number of streams); training runs the whole slice through cuDNN/oneDNN's fused loop.
+Sequences that hold episode starts inside (``is_init`` after ``t = 0``) are cut at those starts and
+packed into a padded batch of segments, each starting from a zero hidden state, so the result is the
+same as running the episodes separately. The hidden state ``[num_layers, S, H]`` is handed to the
+filter flattened as ``[S, num_layers * H]`` (its ``[S, H]`` contract).
+
+The Jacobian is the identity (:meth:`jacobian_diag` returns ``None``, the paper's choice), and
+:meth:`process_noise` returns ``q``, the per-component one-step MSE in absolute units measured on
+validation data at the end of training (:func:`~torchrl_delay.world_model.train_world_model`).
+
+Example:
+    >>> import torch
+    >>> m = GRUWorldModel(block_sizes=(2, 1), hidden_size=8)
+    >>> x = torch.zeros(3, 2); block = torch.tensor([0, 1, 0])
+    >>> x_next, h = m.step(x, m.init_hidden(x), block)
+    >>> x_next.shape, h.shape, x_next[1, 1].item()  # block 1 has one feature: the padding stays 0
+    (torch.Size([3, 2]), torch.Size([3, 8]), 0.0)
+    >>> m.forward_sequence(torch.zeros(3, 5, 2), block, torch.zeros(3, 5, dtype=torch.bool)).shape
+    torch.Size([3, 5, 2])
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from torchrl_delay.filtering.models import TransitionModel
+
+__all__ = ["STD_FLOOR", "GRUWorldModel", "pack_segments"]
+
+#: Smallest standard deviation used to normalise a feature or an increment.
+STD_FLOOR = 1e-6
+
+
+def pack_segments(starts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int, int]:
+    """Cut a flat sequence ``[N]`` at ``starts`` (``starts[0]`` must be ``True``) into segments.
+
+    Returns ``(seg, pos, n_seg, max_len)``: step ``i`` is position ``pos[i]`` of segment ``seg[i]``,
+    so ``packed[seg, pos] = values`` fills a padded ``[n_seg, max_len, ...]`` batch.
+
+    Example:
+        >>> seg, pos, n, length = pack_segments(torch.tensor([True, False, True, False, False]))
+        >>> seg.tolist(), pos.tolist(), n, length
+        ([0, 0, 1, 1, 1], [0, 1, 0, 1, 2], 2, 3)
+    """
+    seg = starts.long().cumsum(0) - 1
+    start_index = starts.nonzero().squeeze(-1)
+    pos = torch.arange(starts.numel(), device=starts.device) - start_index[seg]
+    return seg, pos, int(start_index.numel()), int(pos.max()) + 1
+
+
+class GRUWorldModel(TransitionModel):
+    """Residual GRU transition model shared by the blocks of one group (see the module docstring).
+
+    Args:
+        block_sizes: number of features of each block (``K`` blocks, ``D = max(block_sizes)``).
+        hidden_size: GRU width ``H`` (default 64).
+        num_layers: stacked GRU layers (default 1); the filter's hidden state is ``num_layers * H``.
+
+    Buffers (saved in the state dict): ``x_mean``, ``x_std``, ``delta_mean``, ``delta_std``, ``q``
+    (all ``[K, D]``) and ``valid`` (``[K, D]`` bool, ``False`` on padding).
+    """
+
+    def __init__(
+        self, block_sizes: Sequence[int], hidden_size: int = 64, num_layers: int = 1
+    ) -> None:
+        super().__init__()
+        sizes = [int(s) for s in block_sizes]
+        if not sizes or min(sizes) < 1:
+            raise ValueError(f"block_sizes must be a non-empty list of sizes >= 1, got {sizes}.")
+        if hidden_size < 1 or num_layers < 1:
+            raise ValueError("hidden_size and num_layers must be >= 1.")
+        self.block_sizes = tuple(sizes)
+        self.k, self.d = len(sizes), max(sizes)
+        self.hidden_size, self.num_layers = int(hidden_size), int(num_layers)
+        valid = torch.zeros(self.k, self.d, dtype=torch.bool)
+        for k, s in enumerate(sizes):
+            valid[k, :s] = True
+        self.register_buffer("valid", valid)
+        self.register_buffer("x_mean", torch.zeros(self.k, self.d))
+        self.register_buffer("x_std", torch.ones(self.k, self.d))
+        self.register_buffer("delta_mean", torch.zeros(self.k, self.d))
+        self.register_buffer("delta_std", torch.ones(self.k, self.d))
+        self.register_buffer("q", torch.zeros(self.k, self.d))
+        self.gru = nn.GRU(self.d + self.k, self.hidden_size, self.num_layers, batch_first=True)
+        self.head = nn.Sequential(
+            nn.LayerNorm(self.hidden_size), nn.Linear(self.hidden_size, self.d)
+        )
+        with torch.no_grad():  # start close to "the mean increment"
+            self.head[-1].weight.mul_(0.1)
+            self.head[-1].bias.zero_()
+
+    # ------------------------------------------------------------------ configuration
+    def config(self) -> dict:
+        """The constructor arguments (stored in checkpoints)."""
+        return {
+            "block_sizes": list(self.block_sizes),
+            "hidden_size": self.hidden_size,
+            "num_layers": self.num_layers,
+        }
+
+    @property
+    def hidden_dim(self) -> int:
+        """Width of the filter-facing hidden state, ``num_layers * hidden_size``."""
+        return self.num_layers * self.hidden_size
+
+    @torch.no_grad()
+    def set_normalization(
+        self,
+        x_mean: torch.Tensor,
+        x_std: torch.Tensor,
+        delta_mean: torch.Tensor,
+        delta_std: torch.Tensor,
+    ) -> None:
+        """Set the input and increment statistics (``[K, D]`` each); std floored, padding neutral."""
+        for name, value, neutral in (
+            ("x_mean", x_mean, 0.0),
+            ("x_std", x_std, 1.0),
+            ("delta_mean", delta_mean, 0.0),
+            ("delta_std", delta_std, 1.0),
+        ):
+            value = torch.as_tensor(value, dtype=torch.float32).to(self.valid.device)
+            if value.shape != (self.k, self.d):
+                raise ValueError(
+                    f"{name} must be [K, D] = [{self.k}, {self.d}], got {value.shape}."
+                )
+            if name.endswith("std"):
+                value = value.clamp_min(STD_FLOOR)
+            getattr(self, name).copy_(
+                torch.where(self.valid, value, torch.full_like(value, neutral))
+            )
+
+    @torch.no_grad()
+    def set_process_noise(self, q: torch.Tensor) -> None:
+        """Store the per-component one-step MSE ``[K, D]`` (0 on padding)."""
+        q = torch.as_tensor(q, dtype=torch.float32).to(self.valid.device)
+        self.q.copy_(torch.where(self.valid, q.expand(self.k, self.d), torch.zeros_like(self.q)))
+
+    # ------------------------------------------------------------------ normalisation
+    def normalize_delta(self, delta: torch.Tensor, block: torch.Tensor) -> torch.Tensor:
+        """Increment ``Δ`` (absolute units) → normalised units; ``block`` broadcasts over ``delta[..., :]``."""
+        return (delta - self.delta_mean[block]) / self.delta_std[block]
+
+    def _inputs(self, x: torch.Tensor, block: torch.Tensor) -> torch.Tensor:
+        z = (x - self.x_mean[block]) / self.x_std[block]
+        z = torch.where(self.valid[block], z, torch.zeros_like(z))
+        return torch.cat([z, F.one_hot(block, self.k).to(z.dtype)], -1)
+
+    def _delta(self, dn: torch.Tensor, block: torch.Tensor) -> torch.Tensor:
+        delta = dn * self.delta_std[block] + self.delta_mean[block]
+        return torch.where(self.valid[block], delta, torch.zeros_like(delta))
+
+    # ------------------------------------------------------------------ filter interface
+    def init_hidden(self, x0: torch.Tensor) -> torch.Tensor:
+        return x0.new_zeros(*x0.shape[:-1], self.hidden_dim)
+
+    def step(
+        self, x: torch.Tensor, h: torch.Tensor, block: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step for ``S`` streams: ``x`` ``[S, D]``, ``h`` ``[S, L*H]``, ``block`` ``[S]``."""
+        s = x.shape[0]
+        block = block.long()
+        h0 = h.reshape(s, self.num_layers, self.hidden_size).transpose(0, 1).contiguous()
+        out, hn = self.gru(self._inputs(x, block).unsqueeze(1), h0)
+        dn = self.head(out.squeeze(1))
+        return x + self._delta(dn, block), hn.transpose(0, 1).reshape(s, self.hidden_dim)
+
+    def jacobian_diag(self, x, h, block):
+        return None  # identity: the paper does not differentiate the GRU
+
+    def process_noise(self) -> torch.Tensor:
+        return self.q.clone()
+
+    # ------------------------------------------------------------------ sequences
+    def predict_normalized_delta(
+        self, x: torch.Tensor, block: torch.Tensor, is_init: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Normalised increments ``[B, T, D]`` for teacher-forced sequences ``x`` ``[B, T, D]``.
+
+        ``block`` is ``[B]`` or ``[B, T]`` (constant along a row); the hidden state starts at zero at
+        ``t = 0`` and wherever ``is_init`` ``[B, T]`` (or ``[B, T, 1]``) is ``True``.
+        """
+        b, t, _ = x.shape
+        block = block.long()
+        if block.dim() == 1:
+            block = block.unsqueeze(1).expand(b, t)
+        inp = self._inputs(x, block)  # [B, T, D + K]
+        if is_init is not None and is_init.dim() == 3:
+            is_init = is_init.squeeze(-1)
+        if is_init is None or t < 2 or not bool(is_init[:, 1:].any()):
+            out, _ = self.gru(inp)
+            return self.head(out)
+        # cut the rows at the episode starts and pack the segments: [n_seg, L_max, D + K]
+        starts = is_init.bool().clone()
+        starts[:, 0] = True
+        seg, pos, n_seg, length = pack_segments(starts.reshape(-1))
+        packed = inp.new_zeros(n_seg, length, inp.shape[-1])
+        packed[seg, pos] = inp.reshape(b * t, -1)
+        out, _ = self.gru(packed)  # causal: the zero padding at segment ends changes nothing before
+        return self.head(out[seg, pos]).reshape(b, t, -1)
+
+    def hidden_after(self, x: torch.Tensor, block: torch.Tensor) -> torch.Tensor:
+        """Filter-format hidden state ``[B, L*H]`` after reading ``x`` ``[B, T, D]`` from a zero state."""
+        b, t, _ = x.shape
+        if t == 0:
+            return x.new_zeros(b, self.hidden_dim)
+        block = block.long()
+        if block.dim() == 1:
+            block = block.unsqueeze(1).expand(b, t)
+        _, hn = self.gru(self._inputs(x, block))
+        return hn.transpose(0, 1).reshape(b, self.hidden_dim)
+
+    def forward_sequence(
+        self, x: torch.Tensor, block: torch.Tensor, is_init: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Teacher-forced next-state predictions ``[B, T, D]`` (hidden reset where ``is_init``)."""
+        block = block.long()
+        bt = block.unsqueeze(1).expand(x.shape[:2]) if block.dim() == 1 else block
+        return x + self._delta(self.predict_normalized_delta(x, block, is_init), bt)
+
+    forward = forward_sequence
+
+    def as_tensordict_module(
+        self,
+        in_keys: Sequence = (("stream", "x"), ("stream", "block"), ("stream", "is_init")),
+        out_key=("stream", "x_pred"),
+    ) -> TensorDictModule:
+        """A :class:`~tensordict.nn.TensorDictModule` running :meth:`forward_sequence` on ``[B, T]`` data.
+
+        Example:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> m = GRUWorldModel((2,), hidden_size=4).as_tensordict_module()
+            >>> td = TensorDict({"stream": {"x": torch.zeros(2, 3, 2),
+            ...     "block": torch.zeros(2, 3, dtype=torch.long),
+            ...     "is_init": torch.zeros(2, 3, dtype=torch.bool)}}, [2, 3])
+            >>> m(td)["stream", "x_pred"].shape
+            torch.Size([2, 3, 2])
+        """
+        return TensorDictModule(self, in_keys=list(in_keys), out_keys=[out_key])
+
+    def extra_repr(self) -> str:
+        return f"block_sizes={self.block_sizes}"
