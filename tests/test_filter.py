@@ -408,3 +408,13 @@ def test_circular_feature_is_tracked_through_its_wrap():
     assert ((est >= 0) & (est < math.pi)).all(), "estimates are returned in the observed range"
     err_plain, _ = errors(None)
     assert err_plain.abs().max() > 0.5, "without the period the wrap breaks the extrapolation"
+
+
+def test_one_model_per_group():
+    from torchrl_delay.layouts import ObservationLayout
+
+    two = ObservationLayout("two", (G,))
+    f = BeliefFilter(two, {"agents": ZeroOrderHold()}, process_noise=0.1)
+    assert isinstance(f.model_of(G), ZeroOrderHold)
+    with pytest.raises(KeyError, match="No transition model for groups"):
+        BeliefFilter(two, {"team": ZeroOrderHold()}, process_noise=0.1)

@@ -144,7 +144,8 @@ class BeliefFilter(Transform):
     Args:
         layout: the task layout (the same as the channel's).
         model: a :class:`~torchrl_delay.filtering.models.TransitionModel` (GRU world model, damped
-            kinematic, zero-order hold, known linear dynamics).
+            kinematic, zero-order hold, known linear dynamics), or a mapping group → model (a world
+            model is trained per group).
         process_noise: ``Q``, a float or a tensor ``[K, D]`` per group (or a mapping group → tensor);
             defaults to ``model.process_noise()``.
         measurement_ratio: ``c`` in ``R = c · Q`` (0.4 by default, see the module docstring).
@@ -159,7 +160,7 @@ class BeliefFilter(Transform):
     def __init__(
         self,
         layout: ObservationLayout | GroupLayout,
-        model: TransitionModel,
+        model: TransitionModel | dict[str | None, TransitionModel],
         *,
         process_noise: float | torch.Tensor | dict | None = None,
         measurement_ratio: float = 0.4,
@@ -181,7 +182,14 @@ class BeliefFilter(Transform):
             raise ValueError(
                 f"Unknown outputs {sorted(bad)}; choose from 'variance', 'age', 'error'."
             )
-        self.layout, self.model, self.mode = layout, model, mode
+        self.layout, self.mode = layout, mode
+        models = model if isinstance(model, dict) else {g.group: model for g in layout.groups}
+        missing = [g.group for g in layout.groups if g.group not in models]
+        if missing:
+            raise KeyError(
+                f"No transition model for groups {missing}; the mapping has {list(models)}."
+            )
+        self._models = torch.nn.ModuleDict({_module_key(g): models[g] for g in models})
         self.measurement_ratio, self.covariance_cap = (
             float(measurement_ratio),
             float(covariance_cap),
@@ -194,10 +202,10 @@ class BeliefFilter(Transform):
             st = self._streams[g.group]
             q = process_noise[g.group] if isinstance(process_noise, dict) else process_noise
             if q is None:
-                q = model.process_noise()
+                q = models[g.group].process_noise()
                 if q is None:
                     raise ValueError(
-                        f"{type(model).__name__} has no process noise of its own: pass process_noise= "
+                        f"{type(models[g.group]).__name__} has no process noise of its own: pass process_noise= "
                         f"(a float or a [K, D] = [{st.k}, {st.d}] tensor)."
                     )
                 if isinstance(q, dict):
@@ -305,7 +313,7 @@ class BeliefFilter(Transform):
             bad = ~torch.isfinite(x0).all(-1, keepdim=True)
             x0 = torch.where(bad, torch.zeros_like(x0), x0)
             P0 = torch.where(bad, self.covariance_cap * q, R)
-            h0 = self.model.init_hidden(x0)
+            h0 = self.model_of(g).init_hidden(x0)
             st = self._state.get(g.group)
             if st is None or st.shape != (n, a, streams.k) or st.x.device != z.device:
                 st = _FilterState(n, a, streams.k, streams.d, h0.shape[-1], m, z.device, z.dtype)
@@ -346,6 +354,7 @@ class BeliefFilter(Transform):
         q, R = self._noise(g, dev, z.dtype, n, a)
         cap = self.covariance_cap * q
         blocks = self._block_ids(n, a, st.shape[2], dev)
+        model = self.model_of(g)
         streams = self._streams[g.group]
         period = None
         if streams.circular:
@@ -374,8 +383,8 @@ class BeliefFilter(Transform):
             slot, prev = int(slots[i]), int((slots[i] - 1) % r)
             active = (stamp_s[i] > 0) & ((own_first <= i) | (i == m - 1))
             x_prev, P_prev, h_prev = st.x[prev], st.P[prev], st.h[prev]
-            x_pred, h_pred = self.model.step(x_prev, h_prev, blocks)
-            jac = self.model.jacobian_diag(x_prev, h_prev, blocks)
+            x_pred, h_pred = model.step(x_prev, h_prev, blocks)
+            jac = model.jacobian_diag(x_prev, h_prev, blocks)
             P_pred = P_prev + q if jac is None else jac * jac * P_prev + q
             P_pred = torch.minimum(P_pred, cap)
             x_new, P_new = self._kalman(x_pred, P_pred, st.z[slot], st.zmask[slot], R, period)
@@ -421,7 +430,17 @@ class BeliefFilter(Transform):
         return {str(g): {"skipped_non_finite": st.skipped} for g, st in self._state.items()}
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(model={self.model}, mode={self.mode!r}, c={self.measurement_ratio})"
+        models = {k: type(m).__name__ for k, m in self._models.items()}
+        return f"{type(self).__name__}(models={models}, mode={self.mode!r}, c={self.measurement_ratio})"
+
+    def model_of(self, g: GroupLayout) -> TransitionModel:
+        """The transition model of group ``g``."""
+        return self._models[_module_key(g.group)]
+
+
+def _module_key(group) -> str:
+    group = group.group if isinstance(group, GroupLayout) else group
+    return "__root__" if group is None else str(group)
 
 
 def _tuple(key) -> tuple:
