@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
-# README command 1: set up, then run the main job (a short delay benchmark with a table and a plot).
+# README command 1: set up, then run the main job: the shipped VMAS balance MAPPO policy under fixed
+# delays 0..12 with every method (undelayed, stale, kinematic, GRU alone, GRU-Kalman), 2 seeds; prints the
+# table and writes outputs/quickstart/{table.md,results.csv,settings.json,return_vs_delay.png}.
+# Extra arguments are config overrides, e.g. `bash scripts/quickstart.sh seeds=[0] episodes=16`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh
-"${VENV:-.venv}/bin/python" benchmarks/delay_demo.py "$@"
+"${VENV:-.venv}/bin/python" benchmarks/run_experiment.py --config configs/quickstart.yaml "$@"

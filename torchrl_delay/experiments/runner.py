@@ -14,8 +14,9 @@ methods), ``return_vs_delay.png`` (fixed-delay settings). Scalars also go throug
 
 Example:
     >>> from torchrl_delay.experiments.runner import default_config
-    >>> sorted(default_config())[:4]
-    ['episodes', 'gamma_kinematic', 'max_steps', 'methods']
+    >>> config = default_config()
+    >>> config["methods"]
+    ['undelayed', 'stale', 'kinematic', 'gru_alone', 'gru_kalman']
 """
 
 from __future__ import annotations

@@ -1,5 +1,24 @@
 """Policies: training and loading (MAPPO, QMIX) and the VMAS heuristic baselines."""
 
+from torchrl_delay.policies.checkpoint import (
+    PolicyCheckpointError,
+    load_policy,
+    read_meta,
+    register_policy_builder,
+    save_policy,
+)
 from torchrl_delay.policies.heuristic import VmasHeuristicPolicy
+from torchrl_delay.policies.mappo import build_actor, build_critic, evaluate_policy, train_mappo
 
-__all__ = ["VmasHeuristicPolicy"]
+__all__ = [
+    "PolicyCheckpointError",
+    "VmasHeuristicPolicy",
+    "build_actor",
+    "build_critic",
+    "evaluate_policy",
+    "load_policy",
+    "read_meta",
+    "register_policy_builder",
+    "save_policy",
+    "train_mappo",
+]

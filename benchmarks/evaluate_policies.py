@@ -1,0 +1,136 @@
+"""Re-evaluate every shipped policy in ``results/policies/`` beside the random and heuristic baselines.
+
+Usage::
+
+    python benchmarks/evaluate_policies.py [--dir results/policies/] [--episodes 500] [--seed 20000]
+                                           [--write results/policies/quality.md]
+
+For each ``<name>.json`` + ``<name>.pt`` the policy is loaded with
+:func:`~torchrl_delay.policies.load_policy` and run deterministically
+(``ExplorationType.DETERMINISTIC``) for ``--episodes`` episodes (one per env of a batched env, first
+episode of each, the training ``max_steps``), on seeds disjoint from training and model selection.
+The random policy (uniform actions from the spec) and, for VMAS tasks, the zero action ("stand
+still") and the scenario's built-in heuristic (where it has one; buzz_wire has none) are evaluated
+on the same seeds and episode length. Returns are summed over the episode and averaged over agents (:func:`~torchrl_delay.experiments.evaluate.episode_returns`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+
+from torchrl_delay.policies import VmasHeuristicPolicy, evaluate_policy, load_policy, read_meta
+
+
+class ZeroAction(TensorDictModuleBase):
+    """The "stand still" baseline: a zero continuous action for every agent of ``group``."""
+
+    def __init__(self, action_dim: int, group: str = "agents") -> None:
+        super().__init__()
+        self.action_dim = action_dim
+        self.in_keys, self.out_keys = [(group, "observation")], [(group, "action")]
+
+    def forward(self, td):
+        obs = td.get(self.in_keys[0])
+        return td.set(self.out_keys[0], obs.new_zeros(*obs.shape[:-1], self.action_dim))
+
+
+def _row(task, name, rets, max_steps, extra=""):
+    mean, std = float(rets.mean()), float(rets.std())
+    se = std / math.sqrt(rets.numel())
+    return {
+        "task": task,
+        "policy": name,
+        "mean": mean,
+        "std": std,
+        "se": se,
+        "episodes": int(rets.numel()),
+        "max_steps": max_steps,
+        "note": extra,
+    }
+
+
+def evaluate_dir(directory, episodes: int, seed: int) -> list[dict]:
+    rows = []
+    metas = sorted(Path(directory).glob("*.json"))
+    metas = [m for m in metas if m.with_suffix(".pt").exists()]
+    if not metas:
+        raise SystemExit(f"No shipped policies (<name>.pt + <name>.json) in {directory}.")
+    baselines_done = set()
+    for js in metas:
+        meta = read_meta(js)
+        task, env_kwargs = meta["task"], dict(meta["config"].get("env", {}))
+        max_steps = int(env_kwargs.get("max_steps", 100))
+        t0 = time.perf_counter()
+        policy = load_policy(js)
+        rets = evaluate_policy(policy, task, episodes, seed, env_kwargs)
+        note = (
+            f"{meta['algorithm']}, {meta.get('frames', '?')} frames, "
+            f"{meta.get('cpu_time_s', meta.get('wall_time_s', '?'))} CPU-s; shipped "
+            f"{meta.get('eval_return_mean', float('nan')):.2f} ± "
+            f"{meta.get('eval_return_std', float('nan')):.2f} ({meta.get('eval_episodes', '?')} ep)"
+        )
+        rows.append(_row(task, js.stem, rets, max_steps, note))
+        print(f"evaluated {js.stem} in {time.perf_counter() - t0:.1f}s", flush=True)
+        key = (task, max_steps, tuple(sorted(env_kwargs.items())))
+        if key in baselines_done:
+            continue
+        baselines_done.add(key)
+        rows.append(
+            _row(task, "random", evaluate_policy(None, task, episodes, seed, env_kwargs), max_steps)
+        )
+        for group, dims in meta.get("dims", {}).items():
+            if task.startswith("vmas/"):  # continuous actions
+                zero = ZeroAction(dims["action_dim"], group)
+                rets = evaluate_policy(zero, task, episodes, seed, env_kwargs)
+                rows.append(_row(task, "zero action (stand still)", rets, max_steps))
+        if task.startswith("vmas/"):
+            try:
+                heuristic = VmasHeuristicPolicy(task.split("/", 1)[1])
+            except ValueError:  # e.g. buzz_wire ships no HeuristicPolicy
+                continue
+            rets = evaluate_policy(heuristic, task, episodes, seed, env_kwargs)
+            rows.append(_row(task, "heuristic (VMAS built-in)", rets, max_steps))
+    return rows
+
+
+def to_markdown(rows: list[dict], seed: int) -> str:
+    lines = [
+        f"Deterministic evaluation, seed {seed} (disjoint from training and model selection).",
+        "",
+        "| task | policy | return mean ± std | s.e. | episodes | max_steps | note |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['task']} | {r['policy']} | {r['mean']:.2f} ± {r['std']:.2f} | {r['se']:.2f} | "
+            f"{r['episodes']} | {r['max_steps']} | {r['note']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> list[dict]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--dir", default="results/policies/", help="folder of shipped policies")
+    parser.add_argument("--episodes", type=int, default=500, help="episodes per policy (>= 100)")
+    parser.add_argument("--seed", type=int, default=20_000, help="evaluation seed")
+    parser.add_argument("--write", default=None, help="also write the table (markdown) here")
+    args = parser.parse_args(argv)
+    if args.episodes < 100:
+        parser.error("--episodes must be >= 100")
+    torch.set_num_threads(1)
+    rows = evaluate_dir(args.dir, args.episodes, args.seed)
+    table = to_markdown(rows, args.seed)
+    print(table)
+    if args.write:
+        Path(args.write).write_text(table)
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,54 @@
+"""Train a pre-trained (delay-free) policy from a YAML config and ship it to ``--out``.
+
+Usage::
+
+    python benchmarks/train_policy.py --config configs/mappo_vmas_balance.yaml --out results/policies/
+    python benchmarks/train_policy.py --config configs/mappo_vmas_balance.yaml --out results/policies/ \\
+        --resume results/policies/mappo_vmas_balance_train_state.pt --total-frames 900000
+
+Writes ``<name>.pt`` + ``<name>.json`` (the best deterministic policy, re-evaluated on held-out seeds),
+``<name>_curve.csv``/``.png``, ``<name>_logs/`` (torchrl CSVLogger) and ``<name>_train_state.pt``
+(for ``--resume``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import torch
+import yaml
+
+ALGORITHMS = ("mappo",)
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", required=True, help="YAML config (configs/mappo_*.yaml)")
+    parser.add_argument("--out", default="results/policies/", help="output folder")
+    parser.add_argument("--resume", default=None, help="a <name>_train_state.pt to continue from")
+    parser.add_argument("--total-frames", type=int, default=None, help="override total_frames")
+    parser.add_argument("--seed", type=int, default=None, help="override seed")
+    parser.add_argument("--name", default=None, help="override the output name")
+    args = parser.parse_args(argv)
+
+    with open(args.config) as f:
+        config = yaml.safe_load(f)
+    for key in ("total_frames", "seed", "name"):
+        value = getattr(args, key)
+        if value is not None:
+            config[key] = value
+    algorithm = config.get("algorithm", "mappo")
+    if algorithm not in ALGORITHMS:
+        raise SystemExit(f"Unknown algorithm {algorithm!r}; this script trains {ALGORITHMS}.")
+    torch.set_num_threads(int(config.get("num_threads", 1)))
+
+    from torchrl_delay.policies.mappo import train_mappo
+
+    summary = train_mappo(config, args.out, resume=args.resume)
+    print(json.dumps(summary, indent=2, default=str))
+    return summary
+
+
+if __name__ == "__main__":
+    main()

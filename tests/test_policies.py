@@ -1,0 +1,179 @@
+"""Pre-trained policies: a tiny MAPPO run, the update, checkpoints (round trip, wrong task), the channel."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from tensordict.nn import set_composite_lp_aggregate
+from torchrl.collectors import Collector
+from torchrl.envs import TransformedEnv
+from torchrl.envs.transforms import DoneTransform
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_delay.channel import DelayChannel, FixedDelay
+from torchrl_delay.envs import make_env, task_layout
+from torchrl_delay.policies import (
+    PolicyCheckpointError,
+    build_actor,
+    load_policy,
+    read_meta,
+    save_policy,
+    train_mappo,
+)
+from torchrl_delay.policies.mappo import compute_advantage, make_loss_module, ppo_update
+
+TASK = "vmas/balance"
+OBS, ACTION = ("agents", "observation"), ("agents", "action")
+TINY = {
+    "task": TASK,
+    "name": "tiny",
+    "num_envs": 10,
+    "frames_per_batch": 200,
+    "total_frames": 400,
+    "num_epochs": 2,
+    "minibatch_size": 100,
+    "env": {"max_steps": 20},
+    "eval_every": 1,
+    "eval_episodes": 8,
+    "final_eval_episodes": 8,
+    "actor": {"num_cells": [32]},
+    "critic": {"num_cells": [32]},
+}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    with set_composite_lp_aggregate(False):
+        yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """Two iterations of MAPPO, then a resume for a third one."""
+    out = tmp_path_factory.mktemp("policies")
+    first = train_mappo(TINY, out, verbose=False)
+    second = train_mappo({**TINY, "total_frames": 600}, out, resume=True, verbose=False)
+    return out, first, second
+
+
+def _deterministic_actions(policy, td):
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        return policy(td.clone())[ACTION]
+
+
+def test_tiny_run_ships_a_policy_that_loads_and_acts(tiny_run):
+    out, first, second = tiny_run
+    assert first["iterations"] == 2 and first["frames"] == 400
+    assert second["iterations"] == 3 and second["frames"] == 600  # resumed, not restarted
+    for suffix in (".pt", ".json", "_curve.csv", "_curve.png", "_train_state.pt"):
+        assert (out / f"tiny{suffix}").exists(), suffix
+    assert (out / "tiny_logs" / "scalars" / "train_episode_reward.csv").exists()
+    meta = read_meta(out / "tiny.json")
+    for key in ("task", "algorithm", "config", "frames", "wall_time_s", "git_commit"):
+        assert key in meta, key
+    assert meta["task"] == TASK and meta["algorithm"] == "mappo"
+    assert meta["eval_episodes"] == 8 and meta["eval_kind"].startswith("final")
+    assert meta["dims"] == {"agents": {"n_agents": 3, "obs_dim": 16, "action_dim": 2}}
+    # The weights file is a plain state dict.
+    assert isinstance(torch.load(out / "tiny.pt", weights_only=True), dict)
+
+    policy = load_policy(out / "tiny.pt", task=TASK)
+    assert list(policy.in_keys) == [OBS]
+    env = make_env(TASK, num_envs=4, seed=1, max_steps=20)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(20, policy, break_when_any_done=False)
+    action = td[ACTION]
+    assert action.shape == (4, 20, 3, 2)
+    assert torch.isfinite(action).all() and action.abs().max() <= 1.0
+
+
+def test_update_changes_parameters_and_fits_the_critic():
+    torch.manual_seed(0)
+    config = {**TINY, "num_epochs": 8, "lr": 1e-3}
+    env = make_env(TASK, num_envs=10, seed=0, max_steps=20)
+    loss = make_loss_module(config, env)
+    optim = torch.optim.Adam(loss.parameters(), lr=config["lr"])
+    collector = Collector(
+        env,
+        loss.actor_network,
+        frames_per_batch=200,
+        total_frames=200,
+        postproc=DoneTransform(in_keys=["done", "terminated"], reward_key=("agents", "reward")),
+        auto_register_policy_transforms=False,
+    )
+    batch = next(iter(collector))
+    collector.shutdown()
+    assert batch["next", "agents", "done"].shape == batch["next", "agents", "reward"].shape
+
+    fixed = batch.clone()
+    compute_advantage(loss, fixed)  # targets of the initial critic, kept fixed
+    with torch.no_grad():
+        critic_before = float(loss(fixed)["loss_critic"])
+    before = {k: v.clone() for k, v in loss.actor_network.state_dict().items()}
+    stats = ppo_update(loss, optim, batch, config)
+    with torch.no_grad():
+        critic_after = float(loss(fixed)["loss_critic"])
+    assert set(stats) == {"loss_objective", "loss_critic", "loss_entropy"}
+    after = loss.actor_network.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+    assert critic_after < critic_before
+
+
+def test_save_load_round_trip_gives_identical_actions(tmp_path):
+    torch.manual_seed(0)
+    env = make_env(TASK, num_envs=6, seed=3, max_steps=20)
+    actor = build_actor(TINY, env)
+    pt, js = save_policy(
+        actor, tmp_path / "rt", {"task": TASK, "algorithm": "mappo", "config": TINY}
+    )
+    assert pt.name == "rt.pt" and js.name == "rt.json"
+    assert json.loads(js.read_text())["num_parameters"] > 0
+    loaded = load_policy(js)  # .json, .pt and the stem all name the same policy
+    td = env.reset()
+    a0 = _deterministic_actions(actor, td)
+    assert torch.equal(a0, _deterministic_actions(loaded, td))
+    assert torch.equal(a0, _deterministic_actions(loaded, td))  # deterministic across calls
+    assert torch.equal(a0, _deterministic_actions(load_policy(tmp_path / "rt"), td))
+    with pytest.raises(ValueError, match="meta lacks"):
+        save_policy(actor, tmp_path / "bad", {"task": TASK})
+
+
+def test_wrong_task_raises_a_clear_error(tiny_run):
+    out = tiny_run[0]
+    with pytest.raises(PolicyCheckpointError, match=r"task 'vmas/balance', not 'vmas/buzz_wire'"):
+        load_policy(out / "tiny.pt", task="vmas/buzz_wire")
+    wire = make_env("vmas/buzz_wire", num_envs=1, seed=0, max_steps=5)
+    with pytest.raises(PolicyCheckpointError, match=r"n_agents: checkpoint 3, env 2") as err:
+        load_policy(out / "tiny.pt", env=wire)
+    assert "obs_dim: checkpoint 16, env 10" in str(err.value)
+    four = make_env(TASK, num_envs=1, seed=0, max_steps=5, n_agents=4)
+    with pytest.raises(PolicyCheckpointError, match=r"Differs: n_agents: checkpoint 3, env 4\."):
+        load_policy(out / "tiny.pt", env=four)
+    with pytest.raises(FileNotFoundError, match="metadata"):
+        load_policy(out / "missing.pt")
+
+
+def test_loaded_policy_runs_unchanged_behind_the_delay_channel(tiny_run):
+    out = tiny_run[0]
+    base = make_env(TASK, num_envs=4, seed=0, max_steps=20)
+    env = TransformedEnv(base, DelayChannel(task_layout(TASK), FixedDelay(3)))
+    policy = load_policy(out / "tiny.pt", env=env)
+    assert list(policy.in_keys) == [OBS]
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(10, policy, break_when_any_done=False)
+    assert td[ACTION].shape == (4, 10, 3, 2)
+    assert (td["next", "agents", "block_age"][:, -1] == 3).all()  # the channel did delay
+    # The action is the policy applied to the delayed view, not to the true observation.
+    delayed = td[:, -1].select(OBS)
+    assert torch.equal(_deterministic_actions(policy, delayed), td[:, -1][ACTION])
+    truth = (
+        td[:, -1]
+        .select(("agents", "true_observation"))
+        .rename_key_(("agents", "true_observation"), OBS)
+    )
+    assert not torch.equal(_deterministic_actions(policy, truth), td[:, -1][ACTION])

@@ -1,0 +1,547 @@
+"""MAPPO for the VMAS tasks, in TorchRL's standard multi-agent recipe (pre-trained, delay-free policies).
+
+* **Actor**: one decentralised MLP shared by the agents of the group
+  (``MultiAgentMLP(centralised=False, share_params=True)``) → :class:`NormalParamExtractor` →
+  :class:`ProbabilisticActor` with a :class:`TanhNormal` bounded by the action spec. It reads
+  ``(group, "observation")`` and writes ``(group, "action")`` (and ``loc``/``scale``/``action_log_prob``
+  beside them); under ``set_exploration_type(ExplorationType.DETERMINISTIC)`` the action is
+  ``tanh(loc)`` rescaled to the bounds.
+* **Critic**: a centralised MLP (``centralised=True``, ``share_params=True``): every agent's value sees
+  the observations of the whole group.
+* **Loss**: :class:`ClipPPOLoss` with GAE; the env-level ``done``/``terminated`` are expanded to the
+  group level (``DoneTransform`` as the collector's ``postproc``) so that they match the per-agent
+  reward. Minibatch epochs over a ``ReplayBuffer(LazyTensorStorage, SamplerWithoutReplacement)``,
+  gradient-norm clipping, Adam.
+
+:func:`train_mappo` trains from a config dict (see ``configs/mappo_vmas_*.yaml``), logs per-iteration
+scalars with torchrl's :class:`CSVLogger`, evaluates the deterministic policy every ``eval_every``
+iterations, ships the best one with :func:`~torchrl_delay.policies.checkpoint.save_policy` and keeps a
+training state for ``resume``. :func:`build_actor` is the single constructor of the actor, used by
+training and by :func:`~torchrl_delay.policies.checkpoint.load_policy`.
+
+Config keys (defaults in :data:`DEFAULT_CONFIG`): ``task``, ``name``, ``seed``, ``env`` (kwargs of
+:func:`~torchrl_delay.envs.make_env`, e.g. ``max_steps``), ``group``, ``num_envs``,
+``frames_per_batch``, ``total_frames``, ``num_epochs``, ``minibatch_size``, ``lr``, ``max_grad_norm``,
+``gamma``, ``lmbda``, ``clip_epsilon``, ``entropy_coeff``, ``critic_coeff``, ``loss_critic_type``,
+``normalize_advantage``, ``actor``/``critic`` (``num_cells``, ``activation``), ``eval_every``,
+``eval_episodes`` (model selection), ``final_eval_episodes`` (the shipped number, on held-out seeds),
+``eval_seed``.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import math
+import time
+from pathlib import Path
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule, set_composite_lp_aggregate
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.envs import EnvBase, RewardSum, TransformedEnv
+from torchrl.envs.transforms import DoneTransform
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
+from torchrl.objectives import ClipPPOLoss, ValueEstimators
+from torchrl.record.loggers.csv import CSVLogger
+
+from torchrl_delay.envs import make_env
+from torchrl_delay.experiments.evaluate import episode_returns
+from torchrl_delay.policies.checkpoint import group_dims, load_policy, read_meta, save_policy
+
+__all__ = [
+    "DEFAULT_CONFIG",
+    "build_actor",
+    "build_critic",
+    "compute_advantage",
+    "evaluate_policy",
+    "make_loss_module",
+    "merge_config",
+    "ppo_update",
+    "train_mappo",
+]
+
+DEFAULT_CONFIG: dict = {
+    "task": "vmas/balance",
+    "algorithm": "mappo",
+    "name": None,  # file stem of the shipped policy; defaults to mappo_<task with / -> _>
+    "seed": 0,
+    "env": {"max_steps": 100},
+    "group": "agents",
+    "num_envs": 60,
+    "frames_per_batch": 6000,
+    "total_frames": 600_000,
+    "num_epochs": 30,
+    "minibatch_size": 400,
+    "lr": 3e-4,
+    "max_grad_norm": 1.0,
+    "gamma": 0.99,
+    "lmbda": 0.9,
+    "clip_epsilon": 0.2,
+    "entropy_coeff": 1e-4,
+    "critic_coeff": 1.0,
+    "loss_critic_type": "smooth_l1",
+    "normalize_advantage": False,
+    "actor": {"num_cells": [256, 256], "activation": "tanh"},
+    "critic": {"num_cells": [256, 256], "activation": "tanh"},
+    "eval_every": 5,
+    "eval_episodes": 100,
+    "final_eval_episodes": 500,
+    "eval_seed": 10_000,
+    "num_threads": 1,
+}
+
+_ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "silu": nn.SiLU}
+
+
+def merge_config(config: dict) -> dict:
+    """``DEFAULT_CONFIG`` updated by ``config`` (nested dicts merged one level deep)."""
+    out = copy.deepcopy(DEFAULT_CONFIG)
+    for k, v in config.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = {**out[k], **v}
+        else:
+            out[k] = copy.deepcopy(v)
+    unknown = sorted(set(out) - set(DEFAULT_CONFIG))
+    if unknown:
+        raise ValueError(f"Unknown MAPPO config keys {unknown}; known: {sorted(DEFAULT_CONFIG)}.")
+    if out["name"] is None:
+        out["name"] = "mappo_" + out["task"].replace("/", "_")
+    return out
+
+
+def _keys(group: str) -> dict:
+    return {
+        "obs": (group, "observation"),
+        "action": (group, "action"),
+        "reward": (group, "reward"),
+        "log_prob": (group, "action_log_prob"),
+        "value": (group, "state_value"),
+        "done": (group, "done"),
+        "terminated": (group, "terminated"),
+        "episode_reward": (group, "episode_reward"),
+    }
+
+
+def _mlp(cfg: dict, n_in: int, n_out: int, n_agents: int, centralised: bool) -> MultiAgentMLP:
+    cells = cfg["num_cells"]
+    cells = [cells] if isinstance(cells, int) else list(cells)
+    return MultiAgentMLP(
+        n_agent_inputs=n_in,
+        n_agent_outputs=n_out,
+        n_agents=n_agents,
+        centralised=centralised,
+        share_params=True,
+        depth=len(cells),
+        num_cells=cells,
+        activation_class=_ACTIVATIONS[cfg.get("activation", "tanh")],
+    )
+
+
+def build_actor(config: dict, env: EnvBase) -> ProbabilisticActor:
+    """The MAPPO actor of ``config`` for ``env``: ``(group, "observation")`` → ``(group, "action")``.
+
+    Example:
+        >>> from torchrl_delay.envs import make_env
+        >>> env = make_env("vmas/balance", num_envs=2, seed=0, max_steps=5)
+        >>> actor = build_actor({"actor": {"num_cells": [32]}}, env)
+        >>> actor(env.reset())["agents", "action"].shape
+        torch.Size([2, 3, 2])
+    """
+    config = merge_config(config)
+    group = config["group"]
+    keys = _keys(group)
+    dims = group_dims(env, group)
+    net = nn.Sequential(
+        _mlp(config["actor"], dims["obs_dim"], 2 * dims["action_dim"], dims["n_agents"], False),
+        NormalParamExtractor(),
+    )
+    module = TensorDictModule(
+        net, in_keys=[keys["obs"]], out_keys=[(group, "loc"), (group, "scale")]
+    )
+    action_spec = env.full_action_spec_unbatched
+    space = action_spec[keys["action"]].space
+    return ProbabilisticActor(
+        module=module,
+        spec=action_spec,
+        in_keys=[(group, "loc"), (group, "scale")],
+        out_keys=[keys["action"]],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": space.low.clone(), "high": space.high.clone()},
+        return_log_prob=True,
+        log_prob_key=keys["log_prob"],
+    )
+
+
+def build_critic(config: dict, env: EnvBase) -> TensorDictModule:
+    """The centralised MAPPO critic: ``(group, "observation")`` → ``(group, "state_value")``."""
+    config = merge_config(config)
+    group = config["group"]
+    keys = _keys(group)
+    dims = group_dims(env, group)
+    net = _mlp(config["critic"], dims["obs_dim"], 1, dims["n_agents"], True)
+    return TensorDictModule(net, in_keys=[keys["obs"]], out_keys=[keys["value"]])
+
+
+def make_loss_module(config: dict, env: EnvBase) -> ClipPPOLoss:
+    """``ClipPPOLoss`` over a fresh actor (:func:`build_actor`) and critic, with GAE and group keys."""
+    config = merge_config(config)
+    keys = _keys(config["group"])
+    loss = ClipPPOLoss(
+        actor_network=build_actor(config, env),
+        critic_network=build_critic(config, env),
+        clip_epsilon=config["clip_epsilon"],
+        entropy_coeff=config["entropy_coeff"],
+        critic_coeff=config["critic_coeff"],
+        loss_critic_type=config["loss_critic_type"],
+        normalize_advantage=config["normalize_advantage"],
+    )
+    loss.set_keys(
+        reward=keys["reward"],
+        action=keys["action"],
+        sample_log_prob=keys["log_prob"],
+        value=keys["value"],
+        done=keys["done"],
+        terminated=keys["terminated"],
+    )
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=config["gamma"], lmbda=config["lmbda"])
+    return loss
+
+
+def compute_advantage(loss: ClipPPOLoss, batch) -> None:
+    """GAE advantage and value target of ``batch`` (in place), with the current critic."""
+    with torch.no_grad():
+        loss.value_estimator(
+            batch,
+            params=loss.critic_network_params,
+            target_params=loss.target_critic_network_params,
+        )
+
+
+def ppo_update(
+    loss: ClipPPOLoss, optim: torch.optim.Optimizer, batch, config: dict, rb=None
+) -> dict:
+    """One MAPPO update on a collected batch (group-level done keys): GAE, then minibatch epochs.
+
+    Returns the loss terms averaged over the minibatches.
+    """
+    config = merge_config(config)
+    compute_advantage(loss, batch)
+    flat = batch.reshape(-1)
+    if rb is None:
+        rb = ReplayBuffer(
+            storage=LazyTensorStorage(flat.numel()),
+            sampler=SamplerWithoutReplacement(),
+            batch_size=int(config["minibatch_size"]),
+        )
+    rb.extend(flat)
+    stats = {"loss_objective": 0.0, "loss_critic": 0.0, "loss_entropy": 0.0}
+    n_mb = max(1, flat.numel() // int(config["minibatch_size"]))
+    n_epochs = int(config["num_epochs"])
+    for _ in range(n_epochs):
+        for _ in range(n_mb):
+            losses = loss(rb.sample())
+            total = losses["loss_objective"] + losses["loss_critic"] + losses["loss_entropy"]
+            total.backward()
+            nn.utils.clip_grad_norm_(loss.parameters(), config["max_grad_norm"])
+            optim.step()
+            optim.zero_grad()
+            for k in stats:
+                stats[k] += float(losses[k].detach()) / (n_mb * n_epochs)
+    return stats
+
+
+def evaluate_policy(
+    policy,
+    task: str,
+    num_episodes: int,
+    seed: int,
+    env_kwargs: dict | None = None,
+    deterministic: bool = True,
+) -> torch.Tensor:
+    """Returns (mean over agents) of ``num_episodes`` episodes, one per env of a batched env: ``[N]``.
+
+    ``policy=None`` is the random policy. The episode length is ``env_kwargs["max_steps"]``. Runs on
+    a forked RNG seeded with ``seed``: reproducible, and the caller's RNG stream is left as it was.
+    """
+    env_kwargs = dict(env_kwargs or {})
+    max_steps = int(env_kwargs.get("max_steps", 100))
+    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    # A private RNG stream: the random policy's actions are reproducible, the caller's are untouched.
+    with torch.random.fork_rng(devices=[]), set_exploration_type(mode):
+        torch.manual_seed(seed)
+        env = make_env(task, num_envs=num_episodes, seed=seed, **env_kwargs)
+        return episode_returns(env, policy, max_steps)
+
+
+def _git_commit(cwd: Path) -> tuple[str | None, bool | None]:
+    import subprocess
+
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = bool(
+            subprocess.run(
+                ["git", "status", "--porcelain", "--untracked-files=no"],
+                cwd=cwd,
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout.strip()
+        )
+        return commit, dirty
+    except (OSError, subprocess.CalledProcessError):
+        return None, None
+
+
+def _write_curve(history: list[dict], path: Path) -> None:
+    fields = sorted({k for row in history for k in row}, key=lambda k: (k != "iteration", k))
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(history)
+
+
+def plot_curve(curve_csv: Path, png: Path, title: str = "") -> None:
+    """Training curve (mean episode reward per iteration, deterministic evaluations) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(curve_csv) as f:
+        rows = list(csv.DictReader(f))
+    frames = [float(r["frames"]) for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    train = [(x, float(r["train_episode_reward"])) for x, r in zip(frames, rows)]
+    train = [(x, y) for x, y in train if not math.isnan(y)]
+    if train:
+        ax.plot(*zip(*train), label="train (stochastic)", lw=1)
+    ev = [(x, float(r["eval_return"])) for x, r in zip(frames, rows) if r.get("eval_return")]
+    if ev:
+        ax.plot(*zip(*ev), "o-", label="eval (deterministic)", ms=3)
+    ax.set_xlabel("frames")
+    ax.set_ylabel("mean episode return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
+def train_mappo(config: dict, out_dir, resume=None, verbose: bool = True) -> dict:
+    """Train MAPPO from ``config``; ship the best deterministic policy to ``out_dir/<name>.pt|.json``.
+
+    Args:
+        config: hyperparameters (merged over :data:`DEFAULT_CONFIG`).
+        out_dir: where the shipped policy, its curve (``<name>_curve.csv``/``.png``), the CSVLogger
+            scalars (``<name>_logs/``) and the training state (``<name>_train_state.pt``) go.
+        resume: a training state written by an earlier call (``True`` for the default path in
+            ``out_dir``); training continues from its iteration, with its optimiser, RNG and
+            best-so-far, towards ``total_frames`` of the given ``config``.
+        verbose: print one line per iteration.
+
+    Returns:
+        a summary dict (paths, frames, wall time, CPU time, best and final evaluation).
+
+    Sets ``torch.set_num_threads(config["num_threads"])`` for the process.
+    """
+    config = merge_config(config)
+    torch.set_num_threads(int(config["num_threads"]))
+    with set_composite_lp_aggregate(False):  # per-agent log-probs, as the multi-agent loss expects
+        return _train_mappo(config, out_dir, resume, verbose)
+
+
+def _train_mappo(config: dict, out_dir, resume, verbose: bool) -> dict:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    name = config["name"]
+    state_path = out_dir / f"{name}_train_state.pt"
+    policy_path = out_dir / f"{name}.pt"
+    curve_path = out_dir / f"{name}_curve.csv"
+    task, group = config["task"], config["group"]
+    keys = _keys(group)
+    seed = int(config["seed"])
+    torch.manual_seed(seed)
+
+    base_env = make_env(task, num_envs=config["num_envs"], seed=seed, **config["env"])
+    env = TransformedEnv(
+        base_env, RewardSum(in_keys=[keys["reward"]], out_keys=[keys["episode_reward"]])
+    )
+    loss = make_loss_module(config, env)
+    actor = loss.actor_network
+    optim = torch.optim.Adam(loss.parameters(), lr=config["lr"])
+
+    it, frames, wall, cpu0, history = 0, 0, 0.0, 0.0, []
+    best = {"eval_return": -math.inf, "iteration": None, "frames": None}
+    if resume:
+        rpath = state_path if resume is True else Path(resume)
+        state = torch.load(rpath, weights_only=False)  # our own file: optimiser + RNG state
+        if state["config"]["task"] != task:
+            raise ValueError(f"Cannot resume {task!r} from a {state['config']['task']!r} state.")
+        loss.load_state_dict(state["loss"])
+        optim.load_state_dict(state["optim"])
+        torch.set_rng_state(state["rng"])
+        it, frames, wall = state["iteration"], state["frames"], state["wall_time_s"]
+        cpu0 = state.get("cpu_time_s", 0.0)
+        history, best = state["history"], state["best"]
+        base_env.set_seed(seed + 7919 * it)  # fresh env randomness after the break
+        if verbose:
+            print(f"resumed {rpath} at iteration {it}, {frames} frames, {wall:.0f} s", flush=True)
+
+    fpb = int(config["frames_per_batch"])
+    remaining = int(config["total_frames"]) - frames
+    if remaining < fpb and verbose:
+        print(f"nothing to do: {frames} of {config['total_frames']} frames done", flush=True)
+    logger = CSVLogger(exp_name=f"{name}_logs", log_dir=str(out_dir))
+    rb = ReplayBuffer(
+        storage=LazyTensorStorage(fpb),
+        sampler=SamplerWithoutReplacement(),
+        batch_size=int(config["minibatch_size"]),
+    )
+    commit, dirty = _git_commit(Path(__file__).resolve().parent)
+
+    def ship(eval_returns: torch.Tensor) -> None:
+        save_policy(
+            actor,
+            policy_path,
+            {
+                "task": task,
+                "algorithm": "mappo",
+                "config": config,
+                "group": group,
+                "dims": {group: group_dims(env, group)},
+                "frames": frames,
+                "iteration": it,
+                "wall_time_s": round(wall, 1),
+                "cpu_time_s": round(cpu(), 1),
+                "eval_return_mean": float(eval_returns.mean()),
+                "eval_return_std": float(eval_returns.std()),
+                "eval_episodes": int(eval_returns.numel()),
+                "eval_seed": int(config["eval_seed"]),
+                "eval_kind": "model selection",
+                "eval_max_steps": int(config["env"].get("max_steps", 100)),
+                "git_commit": commit,
+                "git_dirty": dirty,
+            },
+        )
+
+    collector = None
+    if remaining >= fpb:
+        collector = Collector(
+            env,
+            actor,
+            frames_per_batch=fpb,
+            total_frames=remaining - remaining % fpb,
+            postproc=DoneTransform(in_keys=["done", "terminated"], reward_key=keys["reward"]),
+            auto_register_policy_transforms=False,  # a feed-forward policy: no InitTracker needed
+        )
+    p_start = time.process_time()
+
+    def cpu() -> float:  # CPU seconds of training (this process), across resumes
+        return cpu0 + time.process_time() - p_start
+
+    t_last = time.perf_counter()
+    for batch in collector or ():
+        t_collect = time.perf_counter() - t_last
+        t0 = time.perf_counter()
+        stats = ppo_update(loss, optim, batch, config, rb)
+        collector.update_policy_weights_()
+        t_train = time.perf_counter() - t0
+        it += 1
+        frames += batch.numel()
+        done = batch["next", keys["done"]]
+        ep_rew = batch["next", keys["episode_reward"]][done]
+        row = {
+            "iteration": it,
+            "frames": frames,
+            "train_episode_reward": float(ep_rew.mean()) if ep_rew.numel() else float("nan"),
+            "train_episodes": int(batch["next", "done"].sum()),
+            **stats,
+            "time_collect_s": round(t_collect, 2),
+            "time_train_s": round(t_train, 2),
+        }
+        wall += t_collect + t_train
+        if it % int(config["eval_every"]) == 0 or frames + fpb > int(config["total_frames"]):
+            t0 = time.perf_counter()
+            rets = evaluate_policy(
+                actor, task, int(config["eval_episodes"]), int(config["eval_seed"]), config["env"]
+            )
+            row["eval_return"] = float(rets.mean())
+            row["eval_return_std"] = float(rets.std())
+            wall += time.perf_counter() - t0
+            if row["eval_return"] > best["eval_return"]:
+                best = {"eval_return": row["eval_return"], "iteration": it, "frames": frames}
+                ship(rets)
+        row["wall_time_s"] = round(wall, 1)
+        row["cpu_time_s"] = round(cpu(), 1)
+        history.append(row)
+        for k, v in row.items():
+            if k != "iteration":
+                logger.log_scalar(k, v, step=it)
+        torch.save(
+            {
+                "config": config,
+                "loss": loss.state_dict(),
+                "optim": optim.state_dict(),
+                "rng": torch.get_rng_state(),
+                "iteration": it,
+                "frames": frames,
+                "wall_time_s": wall,
+                "cpu_time_s": cpu(),
+                "history": history,
+                "best": best,
+            },
+            state_path,
+        )
+        _write_curve(history, curve_path)
+        if verbose:
+            ev = f" eval {row['eval_return']:7.2f}" if "eval_return" in row else ""
+            print(
+                f"it {it:4d} frames {frames:8d} reward {row['train_episode_reward']:7.2f}{ev}"
+                f" | loss obj {stats['loss_objective']:+.3f} crit {stats['loss_critic']:.3f}"
+                f" | collect {t_collect:.1f}s train {t_train:.1f}s wall {wall:.0f}s cpu {cpu():.0f}s",
+                flush=True,
+            )
+        t_last = time.perf_counter()
+    if collector is not None:
+        collector.shutdown()
+
+    summary = {"policy": str(policy_path), "curve": str(curve_path), "state": str(state_path)}
+    summary.update(frames=frames, iterations=it, wall_time_s=round(wall, 1))
+    summary.update(cpu_time_s=round(cpu(), 1), best=best)
+    if policy_path.exists():
+        # Re-evaluate the selected policy on held-out seeds: the shipped number.
+        meta = read_meta(policy_path)
+        if meta.get("eval_kind") != "final (held-out seed)":
+            policy = load_policy(policy_path)
+            final_seed = int(config["eval_seed"]) + 1
+            rets = evaluate_policy(
+                policy, task, int(config["final_eval_episodes"]), final_seed, config["env"]
+            )
+            meta.update(
+                selection_eval_return_mean=meta["eval_return_mean"],
+                selection_eval_episodes=meta["eval_episodes"],
+                eval_return_mean=float(rets.mean()),
+                eval_return_std=float(rets.std()),
+                eval_episodes=int(rets.numel()),
+                eval_seed=final_seed,
+                eval_kind="final (held-out seed)",
+            )
+            save_policy(policy, policy_path, meta)
+        summary["final_eval"] = {
+            k: meta[k] for k in ("eval_return_mean", "eval_return_std", "eval_episodes")
+        }
+        try:
+            plot_curve(curve_path, out_dir / f"{name}_curve.png", title=f"MAPPO {task}")
+        except Exception as err:  # plotting is a convenience
+            print(f"could not plot the curve: {err}")
+        if verbose:
+            print(f"summary: {summary}", flush=True)
+    return summary
