@@ -168,7 +168,7 @@ def run_experiment(config: dict) -> list[dict]:
     rows = []
     start = time.perf_counter()
     bar = tqdm(jobs, disable=not config["progress"], desc=config["task"])
-    for i, (method, setting, seed) in enumerate(bar):
+    for method, setting, seed in bar:
         returns = ctx.evaluate(method, setting, seed)
         row = {
             "task": config["task"],
@@ -181,8 +181,9 @@ def run_experiment(config: dict) -> list[dict]:
         }
         rows.append(row)
         bar.set_postfix_str(f"{method} {setting.name} seed {seed}: {row['mean_return']:.2f}")
-        if logger is not None:
-            logger.log_scalar(f"{method}/{setting.name}/seed{seed}", row["mean_return"], step=i)
+        if logger is not None:  # one scalar series per (method, setting), one point per seed
+            slug = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in setting.name)
+            logger.log_scalar(f"return/{method}/{slug}", row["mean_return"], step=seed)
     elapsed = time.perf_counter() - start
     _write_outputs(config, rows, out_dir, elapsed)
     return rows
