@@ -62,7 +62,7 @@ def test_runner_is_reproducible_and_writes_its_outputs(tmp_path):
             "no delay = undelayed"
         )
     assert by[("stale", "uniform:2:6+ge:0.2:3", 0)] != by[("undelayed", "none", 0)]
-    for name in ("results.csv", "settings.json", "table.md", "return_vs_delay.png"):
+    for name in ("results.csv", "settings.json", "table.md", "return_by_setting.png"):
         assert (tmp_path / "a" / name).exists()
     with open(tmp_path / "a" / "results.csv") as f:
         assert len(list(csv.DictReader(f))) == len(rows)

@@ -267,8 +267,8 @@ def _plot(config, summary, methods, undelayed, out_dir) -> None:
 
     fixed = [(parse_setting(s).fixed_delay, parse_setting(s).name) for s in config["settings"]]
     fixed = [(d, n) for d, n in fixed if d is not None]
-    if len(fixed) < 2:
-        return
+    if len(fixed) < len(config["settings"]) or len(fixed) < 2:
+        return _bar_plot(config, summary, methods, undelayed, out_dir)
     fig, ax = plt.subplots(figsize=(6, 3.6))
     xs = [d for d, _ in fixed]
     for m in methods:
@@ -283,4 +283,32 @@ def _plot(config, summary, methods, undelayed, out_dir) -> None:
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(os.path.join(out_dir, "return_vs_delay.png"), dpi=120)
+    plt.close(fig)
+
+
+def _bar_plot(config, summary, methods, undelayed, out_dir) -> None:
+    """Settings that are not a fixed-delay sweep: grouped bars, one group per setting."""
+    import matplotlib.pyplot as plt
+
+    names = [parse_setting(s).name for s in config["settings"]]
+    width = 0.8 / max(len(methods), 1)
+    fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(names)), 3.6))
+    for j, m in enumerate(methods):
+        xs = [i + (j - (len(methods) - 1) / 2) * width for i in range(len(names))]
+        ax.bar(
+            xs,
+            [summary[(m, n)][0] for n in names],
+            width,
+            yerr=[summary[(m, n)][1] for n in names],
+            capsize=2,
+            label=m,
+        )
+    if undelayed is not None:
+        ax.axhline(undelayed[0], color="black", linestyle="--", linewidth=1, label="undelayed")
+    ax.set_xticks(range(len(names)), names, rotation=20, fontsize=7)
+    ax.set_ylabel("mean episode return")
+    ax.set_title(f"{config['task']}: return per setting")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, "return_by_setting.png"), dpi=120)
     plt.close(fig)
