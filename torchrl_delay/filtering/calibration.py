@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 
 from torchrl_delay.filtering.models import TransitionModel
-from torchrl_delay.filtering.transform import _Streams
+from torchrl_delay.filtering.transform import StreamLayout
 from torchrl_delay.layouts.base import GroupLayout
 
 __all__ = ["one_step_error"]
@@ -40,7 +40,7 @@ def one_step_error(
     """
     if layout.n_agents is None:
         observations = observations.unsqueeze(-2)
-    streams = _Streams(layout)
+    streams = StreamLayout(layout)
     b, t, a = observations.shape[:3]
     comm = layout.to_absolute(observations.float())  # [B, T, A, C]
     if streams.circular:  # unwrap circular features along time, as the filter's state is unwrapped

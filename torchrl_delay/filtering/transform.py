@@ -80,13 +80,22 @@ from torchrl_delay.channel.transform import ChannelKeys
 from torchrl_delay.filtering.models import TransitionModel
 from torchrl_delay.layouts.base import GroupLayout, LayoutError, ObservationLayout
 
-__all__ = ["BeliefFilter"]
+__all__ = ["BeliefFilter", "StreamLayout"]
 
 Output = Literal["variance", "age", "error"]
 
 
-class _Streams:
-    """Block ⇄ stream re-indexing for one group: ``[.., C]`` ⇄ ``[.., K, D]`` (``D`` = largest block)."""
+class StreamLayout:
+    """Block ⇄ stream re-indexing for one group: ``[.., C]`` ⇄ ``[.., K, D]`` (``D`` = largest block).
+
+    Shared by the filter, the Q calibration and the world model, so all three see streams alike.
+
+    Example:
+        >>> from torchrl_delay.layouts import get_layout
+        >>> s = StreamLayout(get_layout("vmas/balance")["agents"])
+        >>> (s.k, s.d), s.to_streams(torch.zeros(5, 12)).shape
+        ((2, 6), torch.Size([5, 2, 6]))
+    """
 
     def __init__(self, g: GroupLayout) -> None:
         sizes = g.block_sizes
@@ -196,7 +205,7 @@ class BeliefFilter(Transform):
         )
         self.outputs = tuple(outputs)
         self.keys = keys or ChannelKeys()
-        self._streams = {g.group: _Streams(g) for g in layout.groups}
+        self._streams = {g.group: StreamLayout(g) for g in layout.groups}
         self._Q: dict = {}
         for g in layout.groups:
             st = self._streams[g.group]

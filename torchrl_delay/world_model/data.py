@@ -4,7 +4,7 @@ A delay-free env (the task's base env with a zero-delay :class:`~torchrl_delay.c
 so ``true_observation`` exists and equals ``observation``) is run by a torchrl
 :class:`~torchrl.collectors.Collector`; the policy acts on the true observation. Each group's
 communicated vector (absolute coordinates, :meth:`~torchrl_delay.layouts.GroupLayout.to_absolute`) is
-split into per-block streams ``[K, D]`` exactly as the belief filter does (``_Streams``: padded to the
+split into per-block streams ``[K, D]`` exactly as the belief filter does (``StreamLayout``: padded to the
 largest block), circular features are unwrapped along each episode (as
 :func:`~torchrl_delay.filtering.one_step_error` and the filter's state do), and every stream becomes a
 run of transitions in a :class:`~torchrl.data.TensorDictReplayBuffer` over a
@@ -46,7 +46,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from torchrl_delay.filtering.transform import _Streams
+from torchrl_delay.filtering.transform import StreamLayout
 from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
 
 __all__ = [
@@ -155,7 +155,7 @@ def rollout_to_streams(
     period = g.comm_period.to(x_abs.dtype)
     if bool((period > 0).any()):
         n_abs = torch.where(period > 0, x_abs + g.wrap_difference(n_abs - x_abs), n_abs)
-    streams = _Streams(g)
+    streams = StreamLayout(g)
     xs, ns = streams.to_streams(x_abs), streams.to_streams(n_abs)  # [N, T, A, K, D]
     keep = torch.ones(a, streams.k, dtype=torch.bool)
     if dedupe_sources:
