@@ -36,6 +36,9 @@ def test_parse_settings():
 def test_recovery_ratio():
     assert recovery(8.0, 4.0, 12.0) == 0.5
     assert math.isnan(recovery(1.0, 3.0, 3.0))
+    assert math.isnan(recovery(0.86, 0.85, 0.86, noise=0.03)), (
+        "a gap within the noise gives no ratio"
+    )
 
 
 @pytest.mark.skipif(not os.path.exists(POLICY), reason="needs the shipped balance policy")

@@ -210,10 +210,14 @@ def summarise(rows: list[dict]) -> dict[tuple[str, str], tuple[float, float, int
     }
 
 
-def recovery(r_method: float, r_stale: float, r_undelayed: float) -> float:
-    """ρ = (R_method − R_stale) / (R_undelayed − R_stale); NaN when delay costs nothing."""
+def recovery(r_method: float, r_stale: float, r_undelayed: float, noise: float = 0.0) -> float:
+    """ρ = (R_method − R_stale) / (R_undelayed − R_stale).
+
+    NaN when the delay costs nothing measurable: a gap ``R_undelayed − R_stale`` not larger than
+    ``noise`` (the runner passes the undelayed return's std over seeds), where ρ would be noise.
+    """
     gap = r_undelayed - r_stale
-    return (r_method - r_stale) / gap if abs(gap) > 1e-9 else math.nan
+    return (r_method - r_stale) / gap if abs(gap) > max(noise, 1e-9) else math.nan
 
 
 def _write_outputs(config, rows, out_dir, elapsed) -> None:
@@ -230,7 +234,11 @@ def _write_outputs(config, rows, out_dir, elapsed) -> None:
         "",
     ]
     if undelayed is not None:
-        lines += [f"undelayed (ceiling): {undelayed[0]:.2f} ± {undelayed[1]:.2f}", ""]
+        lines += [
+            f"undelayed (ceiling): {undelayed[0]:.2f} ± {undelayed[1]:.2f}; ρ is nan where the delay's cost "
+            "is within that std over seeds",
+            "",
+        ]
     header = "| setting | " + " | ".join(methods) + " |"
     if undelayed is not None and "stale" in methods:
         comp = [m for m in methods if m != "stale"]
@@ -245,7 +253,7 @@ def _write_outputs(config, rows, out_dir, elapsed) -> None:
             line += (
                 " "
                 + " | ".join(
-                    f"{recovery(summary[(m, name)][0], stale, undelayed[0]):.2f}"
+                    f"{recovery(summary[(m, name)][0], stale, undelayed[0], undelayed[1]):.2f}"
                     for m in methods
                     if m != "stale"
                 )
