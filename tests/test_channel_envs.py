@@ -65,8 +65,9 @@ def test_transform_inside_parallel_workers_and_outside():
 
     inside = ParallelEnv(2, worker)
     inside.set_seed(0)
-    td_in = inside.rollout(6, break_when_any_done=False)
+    td_in = inside.rollout(6, break_when_any_done=False)  # [2 workers, 1 env, 6 steps]
     inside.close()
+    td_in = td_in.squeeze(1)
     outside = TransformedEnv(
         make_env(task, num_envs=2, seed=0, **SHORT), DelayChannel(layout, FixedDelay(3))
     )
@@ -161,6 +162,6 @@ def test_serial_env_of_mamujoco_with_channel_inside():
 
     env = SerialEnv(2, worker)
     env.set_seed(1)
-    td = env.rollout(5, break_when_any_done=False)
+    td = env.rollout(5, break_when_any_done=False).squeeze(1)  # [2 workers, 1 env, 5 steps]
     age = td["next", "agent", "block_age"]
     assert age[:, :, 0, 0].tolist() == [[1, 2, 2, 2, 2]] * 2

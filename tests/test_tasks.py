@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import functools
+
 import pytest
 import torch
+from torchrl.envs import ParallelEnv
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_delay.envs import TASKS, ShareAgentFeatures, make_env, task_layout
@@ -134,20 +137,21 @@ def test_wrong_layout_raises_layout_error():
 def test_episode_length_and_seeding():
     pytest.importorskip("mpe2")
     env = make_env("mpe/simple_spread_v3", max_steps=3)
-    assert env.batch_size == torch.Size([])
-    assert env.rollout(10).shape == torch.Size([3])
+    assert env.batch_size == torch.Size([1])
+    assert env.rollout(10).shape == torch.Size([1, 3])
     a = make_env("mpe/simple_spread_v3", num_envs=2, seed=3).reset()["agent", "observation"]
     b = make_env("mpe/simple_spread_v3", num_envs=2, seed=3).reset()["agent", "observation"]
     assert torch.equal(a, b)
-    assert not torch.equal(a[0], a[1])  # workers are seeded distinctly
+    assert not torch.equal(a[0], a[1])  # instances are seeded distinctly
 
 
 def test_parallel_env_spread_rollout():
     pytest.importorskip("mpe2")
-    env = make_env("mpe/simple_spread_v3", num_envs=2, seed=0, parallel=True)
+    env = ParallelEnv(2, functools.partial(make_env, "mpe/simple_spread_v3", num_envs=2))
+    env.set_seed(0)
     try:
         td = env.rollout(3)
-        assert td.batch_size == torch.Size([2, 3])
+        assert td.batch_size == torch.Size([2, 2, 3])
         task_layout("mpe/simple_spread_v3").validate(env.observation_spec)
         _check_semantics("mpe/simple_spread_v3", td)
     finally:

@@ -6,35 +6,37 @@ transform the task needs, e.g. :class:`~torchrl_delay.envs.transforms.ShareAgent
 matching :class:`~torchrl_delay.layouts.ObservationLayout`, built with the size options the env was
 built with.
 
-========================  =============================================  =====================  ======
-task                      backend                                        groups (agents x obs)  action
-========================  =============================================  =====================  ======
-``vmas/balance``          ``VmasEnv("balance")``                         agents 3 x 16          cont 2
-``vmas/buzz_wire``        ``VmasEnv("buzz_wire")`` + ShareAgentFeatures  agents 2 x 10          cont 2
-``mpe/simple_spread_v3``  mpe2 ``simple_spread`` via PettingZooWrapper   agent 3 x 18           disc 5
-``mpe/simple_tag_v3``     mpe2 ``simple_tag`` via PettingZooWrapper      adversary 3 x 16,      disc 5
-                                                                         agent 1 x 14
-``mamujoco/Walker2d-2x3`` gymnasium-robotics ``mamujoco_v1`` (obsk=1)    agent 2 x 12           cont 3
-``mamujoco/Reacher-2x1``  gymnasium-robotics ``mamujoco_v1`` (obsk=1)    agent_0 1 x 7,         cont 1
-                                                                         agent_1 1 x 10
-========================  =============================================  =====================  ======
+========================  ===============================================  =====================  ======
+task                      backend                                          groups (agents x obs)  action
+========================  ===============================================  =====================  ======
+``vmas/balance``          ``VmasEnv("balance")``                           agents 3 x 16          cont 2
+``vmas/buzz_wire``        ``VmasEnv("buzz_wire")`` + ShareAgentFeatures    agents 2 x 10          cont 2
+``mpe/simple_spread_v3``  mpe2 ``simple_spread`` in MultiAgentBatchEnv     agent 3 x 18           disc 5
+``mpe/simple_tag_v3``     mpe2 ``simple_tag`` in MultiAgentBatchEnv,       adversary 3 x 16       disc 5
+                          scripted prey (``flee_action``) inside
+``mamujoco/Walker2d-2x3`` gymnasium-robotics ``mamujoco_v1`` (obsk=1)      agent 2 x 12           cont 3
+``mamujoco/Reacher-2x1``  gymnasium-robotics ``mamujoco_v1`` (obsk=1)      agent_0 1 x 7,         cont 1
+                                                                           agent_1 1 x 10
+========================  ===============================================  =====================  ======
 
-Batching: VMAS is natively vectorised, so ``num_envs`` is its batch size (batch ``[num_envs]``, also
-for ``num_envs=1``) and ``parallel`` is ignored. PettingZoo tasks are single instances: ``num_envs=1``
-gives the bare :class:`~torchrl.envs.libs.pettingzoo.PettingZooWrapper` (batch ``[]``), ``num_envs > 1``
-a :class:`~torchrl.envs.SerialEnv` (or :class:`~torchrl.envs.ParallelEnv` with ``parallel=True``) of
-``num_envs`` instances, seeded distinctly through ``set_seed(seed)``.
+Batching: every task has batch ``[num_envs]`` (also for ``num_envs=1``). VMAS is natively vectorised;
+the mpe2 and MaMuJoCo tasks are :class:`~torchrl_delay.envs.batched.MultiAgentBatchEnv` over
+``num_envs`` instances stepped in one loop (3x faster than TorchRL's ``PettingZooWrapper``, whose keys
+it keeps), seeded distinctly through ``set_seed(seed)`` (instance ``i`` gets ``seed + i``). To spread
+instances over processes, put ``make_env`` in a :class:`~torchrl.envs.ParallelEnv` yourself.
 
 Notes:
 
 * mpe2 >= 1.2 ships ``simple_spread_v4``/``simple_tag_v4`` only. They differ from v3 only when
   ``terminate_on_success=True`` (v4 reports success on the last cycle as termination); with the default
   ``False`` they are the v3 tasks, so the ``*_v3`` names use the v3 module if present, else v4.
-* MaMuJoCo's step infos crash ``PettingZooWrapper`` and its observations are ``float64``: the parallel
-  env is first wrapped in :class:`~torchrl_delay.envs.pettingzoo_utils.DropInfosFloat32`.
+* ``simple_tag``: the predators (group ``"adversary"``) are the learners; the prey acts by the scripted
+  :func:`~torchrl_delay.envs.batched.flee_action` inside the env (RDC used a pretrained prey: returns are
+  not comparable with theirs). The prey's observation is reported as ``("agent", "observation")``
+  (no action, no reward entry).
 * Reacher's agents have different observation sizes (7 and 10) and cannot be stacked in one group, so it
-  uses ``MarlGroupMapType.ONE_GROUP_PER_AGENT`` (groups ``"agent_0"``, ``"agent_1"``, one agent each).
-  Walker2d's two legs both see 12 features and share the default group ``"agent"``.
+  has one group per agent (``"agent_0"``, ``"agent_1"``, one agent each). Walker2d's two legs both see
+  12 features and share the group ``"agent"``. MaMuJoCo's ``float64`` observations become ``float32``.
 * Episode length: ``max_steps`` (or ``max_episode_steps``) sets it for every task (VMAS ``max_steps``,
   MPE ``max_cycles``, default 25; MaMuJoCo the Gymnasium time limit, default 1000 Walker2d, 50 Reacher).
 
@@ -51,7 +53,7 @@ from __future__ import annotations
 import functools
 import importlib
 
-from torchrl.envs import EnvBase, ParallelEnv, SerialEnv, TransformedEnv
+from torchrl.envs import EnvBase, TransformedEnv
 
 from torchrl_delay.envs.transforms import ShareAgentFeatures
 from torchrl_delay.layouts import ObservationLayout, get_layout
@@ -128,24 +130,35 @@ def _mpe_module(name: str):
         return importlib.import_module(f"mpe2.{name}_v4")
 
 
-def _make_mpe_single(name: str, device, seed: int | None, **kwargs) -> EnvBase:
-    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+def _make_mpe(name: str, num_envs: int, device, seed: int | None, **kwargs) -> EnvBase:
+    from torchrl_delay.envs.batched import MPEInstance, MultiAgentBatchEnv, flee_action
 
     kwargs = _episode_length(kwargs, "max_cycles")
     kwargs.setdefault("max_cycles", 25)
-    kwargs.setdefault("continuous_actions", False)
-    pz_env = _mpe_module(name).parallel_env(**kwargs)
-    return PettingZooWrapper(
-        env=pz_env,
-        categorical_actions=True,
-        use_mask=False,
-        seed=seed,
-        device=device,
+    if kwargs.pop("continuous_actions", False):
+        raise ValueError("The MPE tasks use discrete actions (continuous_actions=False).")
+    module = _mpe_module(name)
+    scripted, scripted_groups = {}, {}
+    if name == "simple_tag":
+        prey = functools.partial(
+            flee_action,
+            num_adversaries=kwargs.get("num_adversaries", 3),
+            num_obstacles=kwargs.get("num_obstacles", 2),
+        )
+        num_good = kwargs.get("num_good", 1)
+        scripted = {f"agent_{k}": prey for k in range(num_good)}
+        scripted_groups = {"agent": list(scripted)}
+    instances = [MPEInstance(module.raw_env(**kwargs), scripted=scripted) for _ in range(num_envs)]
+    groups: dict[str, list[str]] = {}
+    for agent in instances[0].agents:  # PettingZoo's default: group by name prefix
+        groups.setdefault(agent.rsplit("_", 1)[0], []).append(agent)
+    return MultiAgentBatchEnv(
+        instances, groups, scripted_group_map=scripted_groups, device=device, seed=seed
     )
 
 
-def _make_mamujoco_single(
-    scenario: str, agent_conf: str, device, seed: int | None, **kwargs
+def _make_mamujoco(
+    scenario: str, agent_conf: str, num_envs: int, device, seed: int | None, **kwargs
 ) -> EnvBase:
     try:
         from gymnasium_robotics import mamujoco_v1
@@ -154,37 +167,18 @@ def _make_mamujoco_single(
             "MaMuJoCo tasks need `gymnasium-robotics` and `mujoco`: "
             "pip install 'torchrl_delay[mamujoco]'."
         ) from err
-    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
-    from torchrl.envs.utils import MarlGroupMapType
-
-    from torchrl_delay.envs.pettingzoo_utils import DropInfosFloat32
+    from torchrl_delay.envs.batched import MultiAgentBatchEnv, ParallelEnvInstance
 
     kwargs = _episode_length(kwargs, "max_episode_steps")
     kwargs.setdefault("agent_obsk", 1)
-    pz_env = DropInfosFloat32(mamujoco_v1.parallel_env(scenario, agent_conf, **kwargs))
+    instances = [
+        ParallelEnvInstance(mamujoco_v1.parallel_env(scenario, agent_conf, **kwargs))
+        for _ in range(num_envs)
+    ]
+    agents = instances[0].agents
     # Reacher's agents see 7 and 10 features: they cannot share a (stacked) group.
-    group_map = MarlGroupMapType.ONE_GROUP_PER_AGENT if scenario == "Reacher" else None
-    return PettingZooWrapper(
-        env=pz_env,
-        group_map=group_map,
-        categorical_actions=True,
-        use_mask=False,
-        seed=seed,
-        device=device,
-    )
-
-
-def _batched(factory, num_envs: int, device, seed: int | None, parallel: bool) -> EnvBase:
-    """One instance (``num_envs == 1``) or a Serial/ParallelEnv of ``num_envs`` seeded instances."""
-    if num_envs < 1:
-        raise ValueError(f"num_envs must be >= 1, got {num_envs}.")
-    if num_envs == 1:
-        return factory(device=device, seed=seed)
-    cls = ParallelEnv if parallel else SerialEnv
-    env = cls(num_envs, functools.partial(factory, device=device, seed=None), device=device)
-    if seed is not None:
-        env.set_seed(seed)
-    return env
+    groups = {a: [a] for a in agents} if scenario == "Reacher" else {"agent": list(agents)}
+    return MultiAgentBatchEnv(instances, groups, device=device, seed=seed)
 
 
 # --------------------------------------------------------------------------------- public API
@@ -193,7 +187,6 @@ def make_env(
     num_envs: int = 1,
     device="cpu",
     seed: int | None = None,
-    parallel: bool = False,
     **task_kwargs,
 ) -> EnvBase:
     """Build the delay-free base env of ``task`` (one of :data:`TASKS`).
@@ -201,11 +194,9 @@ def make_env(
     Args:
         task: ``"vmas/balance"``, ``"vmas/buzz_wire"``, ``"mpe/simple_spread_v3"``,
             ``"mpe/simple_tag_v3"``, ``"mamujoco/Walker2d-2x3"`` or ``"mamujoco/Reacher-2x1"``.
-        num_envs: number of environments (VMAS batch size, or number of PettingZoo instances).
+        num_envs: number of environments (the batch size).
         device: the env's device.
-        seed: the seed; PettingZoo instances of a batched env get distinct seeds via ``set_seed``.
-        parallel: PettingZoo tasks with ``num_envs > 1``: a ``ParallelEnv`` instead of a ``SerialEnv``
-            (ignored by VMAS, which is vectorised).
+        seed: the seed (``set_seed``); mpe2/MaMuJoCo instance ``i`` gets ``seed + i``.
         **task_kwargs: passed to the scenario (``n_agents`` for balance, ``N`` for spread,
             ``num_adversaries``/``num_good``/``num_obstacles`` for tag, ...); ``max_steps`` (alias
             ``max_episode_steps``) sets the episode length for every task.
@@ -215,14 +206,14 @@ def make_env(
     """
     _check_task(task)
     family, name = task.split("/", 1)
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}.")
     if family == "vmas":
         return _make_vmas(name, num_envs, device, seed, **task_kwargs)
     if family == "mpe":
-        factory = functools.partial(_make_mpe_single, name.rsplit("_v", 1)[0], **task_kwargs)
-    else:
-        scenario, agent_conf = name.split("-", 1)
-        factory = functools.partial(_make_mamujoco_single, scenario, agent_conf, **task_kwargs)
-    return _batched(factory, num_envs, device, seed, parallel)
+        return _make_mpe(name.rsplit("_v", 1)[0], num_envs, device, seed, **task_kwargs)
+    scenario, agent_conf = name.split("-", 1)
+    return _make_mamujoco(scenario, agent_conf, num_envs, device, seed, **task_kwargs)
 
 
 def task_layout(task: str, **task_kwargs) -> ObservationLayout:

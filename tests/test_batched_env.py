@@ -1,0 +1,137 @@
+"""MultiAgentBatchEnv: equal to the PettingZoo API it replaces, partial resets, seeding, collectors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_delay.envs import make_env
+from torchrl_delay.envs.batched import (
+    MPEInstance,
+    MultiAgentBatchEnv,
+    ParallelEnvInstance,
+    flee_action,
+)
+
+mpe2 = pytest.importorskip("mpe2")
+
+SPREAD = {"agent": ["agent_0", "agent_1", "agent_2"]}
+TAG = {"adversary": ["adversary_0", "adversary_1", "adversary_2"]}
+
+
+def _module(name):
+    import importlib
+
+    return importlib.import_module(f"mpe2.{name}_v4")
+
+
+def _env(instance_cls, name, groups, n, scripted=None, scripted_groups=None, **kwargs):
+    module = _module(name)
+    make = module.raw_env if instance_cls is MPEInstance else module.parallel_env
+    return MultiAgentBatchEnv(
+        [instance_cls(make(max_cycles=7, **kwargs), scripted=scripted) for _ in range(n)],
+        groups,
+        scripted_group_map=scripted_groups,
+    )
+
+
+@pytest.mark.parametrize(
+    "name,groups,scripted",
+    [("simple_spread", SPREAD, None), ("simple_tag", TAG, {"agent_0": flee_action})],
+)
+def test_mpe_fast_path_equals_pettingzoo_parallel_api(name, groups, scripted):
+    # The direct world stepping must replay the PettingZoo ParallelEnv exactly (obs, rewards,
+    # done flags), across several episodes with auto-resets, for the same seeds and actions.
+    seen = {"agent": ["agent_0"]} if scripted else None
+    fast = _env(MPEInstance, name, groups, 3, scripted, seen)
+    reference = _env(ParallelEnvInstance, name, groups, 3, scripted, seen)
+    fast.set_seed(5)
+    reference.set_seed(5)
+    torch.manual_seed(0)
+    a = fast.rollout(20, break_when_any_done=False)
+    torch.manual_seed(0)
+    b = reference.rollout(20, break_when_any_done=False)
+    assert (a == b).all()
+    assert a["next", "truncated"].sum() == 3 * 2  # two episode ends (7 steps) per instance
+    if scripted:  # the prey acts: it has a velocity
+        assert a["next", "agent", "observation"][..., :2].abs().sum() > 0
+    else:
+        assert a["next", "agent", "reward"].abs().sum() > 0
+
+
+def test_specs_keys_and_scripted_observation():
+    env = make_env("mpe/simple_tag_v3", num_envs=3, seed=0)
+    check_env_specs(env)
+    assert set(env.action_keys) == {("adversary", "action")}
+    assert ("agent", "observation") in env.observation_spec.keys(True)
+    assert env.observation_spec["agent", "observation"].shape == (3, 1, 14)
+    td = env.rollout(4)
+    assert td["agent", "observation"].shape == (3, 4, 1, 14)
+    assert set(td["next"].keys()) >= {"adversary", "agent", "done"}
+    assert "reward" not in td["next", "agent"].keys(include_nested=True)
+
+
+def test_partial_reset_resets_only_flagged_instances():
+    env = make_env("mpe/simple_spread_v3", num_envs=3, seed=1, max_steps=10)
+    td = env.reset()
+    td = env.rand_step(td)
+    before = td["next", "agent", "observation"].clone()
+    reset_td = td["next"].clone()
+    reset_td["_reset"] = torch.tensor([[False], [True], [False]])
+    raw = env._reset(reset_td)  # the env's own output keeps the other instances' state
+    assert torch.equal(raw["agent", "observation"][[0, 2]], before[[0, 2]])
+    out = env.reset(reset_td)
+    assert torch.equal(out["agent", "observation"][[0, 2]], before[[0, 2]])
+    assert not torch.equal(out["agent", "observation"][1], before[1])
+    # the reset instance starts a new episode: its step counter restarted
+    assert env.instances[1].env.steps == 0 and env.instances[0].env.steps == 1
+
+
+def test_stepping_an_ended_instance_is_an_error():
+    env = make_env("mpe/simple_spread_v3", num_envs=2, seed=0, max_steps=2)
+    td = env.reset()
+    td = env.rand_step(td)
+    td = env.rand_step(td["next"].exclude("done", "terminated", "truncated"))
+    with pytest.raises(RuntimeError, match="were not reset"):
+        env.rand_step(td["next"].clone())
+
+
+def test_seeded_env_replays_and_instances_differ():
+    a = make_env("mpe/simple_spread_v3", num_envs=2, seed=3)
+    b = make_env("mpe/simple_spread_v3", num_envs=2, seed=3)
+    torch.manual_seed(0)
+    ra = a.rollout(30, break_when_any_done=False)
+    torch.manual_seed(0)
+    rb = b.rollout(30, break_when_any_done=False)
+    assert (ra == rb).all()
+    assert not torch.equal(ra["agent", "observation"][0, 0], ra["agent", "observation"][1, 0])
+    a.set_seed(4)  # another seed, another start
+    assert not torch.equal(a.reset()["agent", "observation"], ra["agent", "observation"][:, 0])
+
+
+def test_group_map_must_cover_agents():
+    with pytest.raises(ValueError, match="every controlled agent once"):
+        MultiAgentBatchEnv(
+            [MPEInstance(_module("simple_spread").raw_env())], {"agent": ["agent_0", "agent_1"]}
+        )
+
+
+def test_collector_over_batched_env():
+    env = make_env("mpe/simple_spread_v3", num_envs=4, seed=0, max_steps=5)
+    collector = Collector(env, None, frames_per_batch=40, total_frames=80)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2 and batches[0].batch_size == torch.Size([4, 10])
+    # auto-reset at the 5-step time limit: each instance saw two episodes per batch
+    assert batches[0]["next", "truncated"].sum() == 8
+
+
+def test_flee_action_runs_from_the_nearest_adversary_and_stays_inside():
+    obs = np.zeros(14, dtype=np.float32)
+    obs[8:14] = (0.0, 0.2, 3.0, 3.0, -3.0, 3.0)  # nearest adversary just above
+    assert flee_action(obs) == 3  # down
+    obs[2:4] = (0.0, -1.3)  # but far below the arena: the boundary pull wins
+    assert flee_action(obs) == 4  # up

@@ -1,0 +1,411 @@
+"""A batched TorchRL env over several single-instance multi-agent envs (mpe2, MaMuJoCo).
+
+TorchRL's ``PettingZooWrapper`` runs 3-7x slower than the raw envs here (its ``__getattr__``
+forwarding and per-step spec bookkeeping), crashes on MaMuJoCo's step infos, and a ``SerialEnv`` of
+them adds a tensordict round trip per instance. :class:`MultiAgentBatchEnv` is a plain
+:class:`~torchrl.envs.EnvBase` of batch ``[num_envs]`` that steps ``num_envs`` instances in one Python
+loop and writes preallocated numpy buffers, so one step costs one tensordict, not ``num_envs``.
+
+Keys follow ``PettingZooWrapper`` (so policies, layouts and losses see the same thing): per group
+``(group, "observation")`` ``[N, n_agents, obs]``, ``(group, "action")`` (``Categorical`` indices
+``[N, n_agents]`` for discrete spaces, ``Bounded`` ``[N, n_agents, act]`` for boxes),
+``(group, "reward")`` and ``(group, "done" | "terminated" | "truncated")`` ``[N, n_agents, 1]``, and the
+env-level ``"done" | "terminated" | "truncated"`` ``[N, 1]``. *Decision*: an instance's episode ends
+when any of its agents is done (mpe2 and MaMuJoCo end all agents together anyway), and every agent of
+it carries the env-level flags. Partial resets (``"_reset"`` at the root or in a group) reset only
+the flagged instances; stepping an instance whose episode has ended without resetting it is an error.
+
+Instances implement the small :class:`AgentInstance` protocol: :class:`ParallelEnvInstance` adapts
+any PettingZoo ``ParallelEnv``; :class:`MPEInstance` steps an mpe2 ``raw_env``'s world directly
+(what its AEC ``step`` does once per cycle, minus the agent-by-agent bookkeeping: about 2x faster,
+checked equal to the PettingZoo API in the tests). Agents driven by a fixed *scripted* policy (the
+prey of ``simple_tag``) act inside the instance: they have no action or reward entry, but their
+observation is reported under their group (``scripted_group_map``) for analysis.
+
+Seeding: ``set_seed(s)`` makes the next reset of instance ``i`` use seed ``s + i``; later resets
+continue each instance's own generator, so a seeded env replays exactly.
+
+Example:
+    >>> import mpe2.simple_spread_v4 as spread
+    >>> from torchrl.envs.utils import check_env_specs
+    >>> from torchrl_delay.envs.batched import MPEInstance, MultiAgentBatchEnv
+    >>> env = MultiAgentBatchEnv(
+    ...     [MPEInstance(spread.raw_env(max_cycles=25)) for _ in range(4)],
+    ...     group_map={"agent": ["agent_0", "agent_1", "agent_2"]},
+    ...     seed=0,
+    ... )
+    >>> check_env_specs(env)
+    >>> td = env.rollout(25)
+    >>> td["next", "agent", "observation"].shape, bool(td["next", "truncated"][:, -1].all())
+    (torch.Size([4, 25, 3, 18]), True)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Protocol
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+__all__ = [
+    "AgentInstance",
+    "MPEInstance",
+    "MultiAgentBatchEnv",
+    "ParallelEnvInstance",
+    "flee_action",
+]
+
+ScriptedPolicy = Callable[[np.ndarray], object]
+
+
+class AgentInstance(Protocol):
+    """One multi-agent env instance, in the minimal form :class:`MultiAgentBatchEnv` steps.
+
+    ``agents`` are the agents that take actions from outside (in order); ``scripted_agents`` act by
+    themselves. ``reset`` returns the observation of every agent in ``agents + scripted_agents``;
+    ``step`` takes one action per controlled agent and returns (observations, rewards of the
+    controlled agents, terminated, truncated) with env-level flags.
+    """
+
+    agents: list[str]
+    scripted_agents: list[str]
+
+    def observation_space(self, agent: str): ...
+
+    def action_space(self, agent: str): ...
+
+    def reset(self, seed: int | None) -> list[np.ndarray]: ...
+
+    def step(self, actions: Sequence) -> tuple[list[np.ndarray], list[float], bool, bool]: ...
+
+
+class ParallelEnvInstance:
+    """Adapts a PettingZoo ``ParallelEnv`` to :class:`AgentInstance` (infos are dropped).
+
+    Args:
+        env: the parallel env.
+        scripted: ``{agent: policy}``: agents whose action is ``policy(its observation)``.
+    """
+
+    def __init__(self, env, scripted: dict[str, ScriptedPolicy] | None = None) -> None:
+        self.env = env
+        self.scripted = dict(scripted or {})
+        self.scripted_agents = [a for a in env.possible_agents if a in self.scripted]
+        self.agents = [a for a in env.possible_agents if a not in self.scripted]
+        self._all = self.agents + self.scripted_agents
+        self._last: dict[str, np.ndarray] = {}
+
+    def observation_space(self, agent: str):
+        return self.env.observation_space(agent)
+
+    def action_space(self, agent: str):
+        return self.env.action_space(agent)
+
+    def reset(self, seed: int | None) -> list[np.ndarray]:
+        obs, _ = self.env.reset(seed=seed)
+        self._last = obs
+        return [obs[a] for a in self._all]
+
+    def step(self, actions: Sequence) -> tuple[list[np.ndarray], list[float], bool, bool]:
+        act = dict(zip(self.agents, actions))
+        for a in self.scripted_agents:
+            act[a] = self.scripted[a](self._last[a])
+        obs, rew, term, trunc, _ = self.env.step(act)
+        self._last = obs
+        return (
+            [obs[a] for a in self._all],
+            [float(rew[a]) for a in self.agents],
+            any(term.values()),
+            any(trunc.values()),
+        )
+
+
+class MPEInstance:
+    """An mpe2 ``raw_env`` stepped through its world directly (no AEC agent-by-agent loop).
+
+    Does per step what ``SimpleEnv.step`` does when the last agent of a cycle acts: set every
+    agent's action, ``_execute_world_step()`` (physics, rewards with ``local_ratio``), count the
+    cycle, ``is_terminal`` then ``max_cycles``; observations are ``scenario.observation`` as float32,
+    as ``observe`` returns them.
+
+    Args:
+        raw_env: an mpe2 ``raw_env(...)`` (e.g. ``mpe2.simple_spread_v4.raw_env(max_cycles=25)``),
+            discrete actions.
+        scripted: ``{agent: policy}`` for agents acting by a fixed policy of their observation.
+    """
+
+    def __init__(self, raw_env, scripted: dict[str, ScriptedPolicy] | None = None) -> None:
+        self.env = raw_env.unwrapped
+        if self.env.continuous_actions:
+            raise ValueError("MPEInstance supports discrete actions (continuous_actions=False).")
+        self.scripted = dict(scripted or {})
+        names = list(self.env.possible_agents)
+        self.scripted_agents = [a for a in names if a in self.scripted]
+        self.agents = [a for a in names if a not in self.scripted]
+        self._world_agents = {a.name: a for a in self.env.world.agents}
+        self._order = [self._world_agents[a] for a in self.agents + self.scripted_agents]
+        self._index = {name: i for i, name in enumerate(names)}
+        self._obs: list[np.ndarray] = []
+
+    def observation_space(self, agent: str):
+        return self.env.observation_space(agent)
+
+    def action_space(self, agent: str):
+        return self.env.action_space(agent)
+
+    def _observe(self) -> list[np.ndarray]:
+        scenario, world = self.env.scenario, self.env.world
+        self._obs = [scenario.observation(a, world).astype(np.float32) for a in self._order]
+        return self._obs
+
+    def reset(self, seed: int | None) -> list[np.ndarray]:
+        self.env.reset(seed=seed)
+        return self._observe()
+
+    def step(self, actions: Sequence) -> tuple[list[np.ndarray], list[float], bool, bool]:
+        env = self.env
+        current = [None] * env.num_agents
+        for name, action in zip(self.agents, actions):
+            current[self._index[name]] = int(action)
+        n = len(self.agents)
+        for k, name in enumerate(self.scripted_agents):
+            current[self._index[name]] = int(self.scripted[name](self._obs[n + k]))
+        env.current_actions = current
+        env._execute_world_step()
+        env.steps += 1
+        terminated = bool(env.scenario.is_terminal(env.world))
+        truncated = not terminated and env.steps >= env.max_cycles
+        return self._observe(), [env.rewards[a] for a in self.agents], terminated, truncated
+
+
+def flee_action(observation: np.ndarray, num_adversaries: int = 3, num_obstacles: int = 2) -> int:
+    """A scripted prey for ``simple_tag``: run from the adversaries, stay inside the arena.
+
+    From the prey's own observation (``[vel 2, pos 2, obstacles 2*k, adversaries 2*n, ...]``): the
+    desired direction is the sum of unit vectors pointing away from each adversary weighted by
+    ``1 / distance`` (the nearest dominates), plus a pull back to the centre that grows beyond
+    ``|x| = 0.8`` (the prey is penalised outside ``0.9``). The discrete action (1 left, 2 right,
+    3 down, 4 up) best aligned with it is taken. Deterministic, so the task stays a fixed MDP for
+    the predators. *Decision*: RDC used a pretrained prey; a scripted one needs no extra training
+    and keeps the predators' task reproducible, but it makes Tag returns incomparable with RDC's.
+
+    Example:
+        >>> import numpy as np
+        >>> obs = np.zeros(14, dtype=np.float32)
+        >>> obs[8:10] = (0.3, 0.0)  # first adversary to the right, the others far away
+        >>> obs[10:14] = (5.0, 5.0, 5.0, -5.0)
+        >>> flee_action(obs)  # go left
+        1
+    """
+    pos = observation[2:4]
+    start = 4 + 2 * num_obstacles
+    rel = observation[start : start + 2 * num_adversaries].reshape(num_adversaries, 2)
+    dist = np.linalg.norm(rel, axis=1, keepdims=True) + 1e-6
+    direction = -(rel / dist**2).sum(0)
+    excess = np.clip(np.abs(pos) - 0.8, 0.0, None)
+    direction = direction - 20.0 * np.sign(pos) * excess
+    moves = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+    return int(np.argmax(moves @ direction)) + 1
+
+
+def _space_spec(space, shape: tuple[int, ...], categorical: bool, device):
+    """TorchRL spec of a gymnasium space, with ``shape`` (batch and agent dims) in front."""
+    from gymnasium import spaces
+
+    if isinstance(space, spaces.Discrete):
+        if not categorical:
+            raise NotImplementedError("one-hot actions are not supported; use categorical.")
+        return Categorical(int(space.n), shape=shape, dtype=torch.int64, device=device)
+    if isinstance(space, spaces.Box):
+        low = torch.as_tensor(space.low, dtype=torch.float32)
+        high = torch.as_tensor(space.high, dtype=torch.float32)
+        full = (*shape, *space.shape)
+        if torch.isfinite(low).all() and torch.isfinite(high).all():
+            return Bounded(low.expand(full), high.expand(full), shape=full, device=device)
+        return Unbounded(shape=full, dtype=torch.float32, device=device)
+    raise NotImplementedError(f"unsupported space {space!r}")
+
+
+class MultiAgentBatchEnv(EnvBase):
+    """``num_envs`` multi-agent env instances as one TorchRL env of batch ``[num_envs]``.
+
+    Args:
+        instances: the instances (:class:`AgentInstance`), all of the same task.
+        group_map: ``{group: [agent names]}`` covering every controlled agent exactly once; the agents
+            of a group must share observation and action spaces.
+        scripted_group_map: ``{group: [agent names]}`` of the scripted agents whose observation is
+            reported (observation only); default: none reported.
+        device: the device of the output tensors.
+        seed: seeds the instances (``set_seed``).
+
+    Raises:
+        ValueError: if ``group_map`` does not cover the controlled agents exactly, or mixes spaces.
+    """
+
+    def __init__(
+        self,
+        instances: Sequence[AgentInstance],
+        group_map: dict[str, list[str]],
+        scripted_group_map: dict[str, list[str]] | None = None,
+        device="cpu",
+        seed: int | None = None,
+    ) -> None:
+        if not instances:
+            raise ValueError("MultiAgentBatchEnv needs at least one instance.")
+        n = len(instances)
+        super().__init__(device=device, batch_size=torch.Size([n]))
+        self.instances = list(instances)
+        first = self.instances[0]
+        scripted_group_map = dict(scripted_group_map or {})
+        mapped = [a for agents in group_map.values() for a in agents]
+        if sorted(mapped) != sorted(first.agents):
+            raise ValueError(
+                f"group_map must list every controlled agent once: got {mapped}, "
+                f"the instances control {first.agents}."
+            )
+        bad = [a for agents in scripted_group_map.values() for a in agents]
+        if not set(bad) <= set(first.scripted_agents):
+            raise ValueError(
+                f"scripted_group_map lists {bad}, but the scripted agents are {first.scripted_agents}."
+            )
+        self.group_map = {g: list(a) for g, a in group_map.items()}
+        self.scripted_group_map = {g: list(a) for g, a in scripted_group_map.items()}
+        order = first.agents + first.scripted_agents
+        # positions of each group's agents in an instance's observation list / reward list
+        self._obs_index = {
+            g: [order.index(a) for a in agents]
+            for g, agents in {**self.group_map, **self.scripted_group_map}.items()
+        }
+        self._act_index = {g: [first.agents.index(a) for a in agents] for g, agents in group_map.items()}
+        self._make_specs(first)
+        self._obs_buf = {
+            g: np.zeros((n, len(idx), *first.observation_space(order[idx[0]]).shape), np.float32)
+            for g, idx in self._obs_index.items()
+        }
+        self._rew_buf = np.zeros((n, len(first.agents)), np.float32)
+        self._term_buf = np.zeros(n, bool)
+        self._trunc_buf = np.zeros(n, bool)
+        self._ended = np.ones(n, bool)  # needs a reset before the first step
+        self._pending_seeds: list[int | None] = [None] * n
+        if seed is not None:
+            self.set_seed(seed)
+
+    # ------------------------------------------------------------------------------- specs
+    def _make_specs(self, first: AgentInstance) -> None:
+        n, dev = self.batch_size[0], self.device
+        obs, act, rew, done = {}, {}, {}, {}
+        flag = {
+            k: Categorical(2, shape=(n, 1), dtype=torch.bool, device=dev)
+            for k in ("done", "terminated", "truncated")
+        }
+        for group, agents in {**self.group_map, **self.scripted_group_map}.items():
+            spaces = [first.observation_space(a) for a in agents]
+            if any(s.shape != spaces[0].shape for s in spaces):
+                raise ValueError(f"group {group!r} mixes observation shapes {[s.shape for s in spaces]}.")
+            shape = (n, len(agents))
+            obs[group] = Composite(
+                observation=Unbounded(shape=(*shape, *spaces[0].shape), dtype=torch.float32, device=dev),
+                shape=shape,
+            )
+            if group not in self.group_map:
+                continue
+            action_spaces = [first.action_space(a) for a in agents]
+            if any(s != action_spaces[0] for s in action_spaces):
+                raise ValueError(f"group {group!r} mixes action spaces {action_spaces}.")
+            act[group] = Composite(
+                action=_space_spec(action_spaces[0], shape, True, dev), shape=shape
+            )
+            rew[group] = Composite(
+                reward=Unbounded(shape=(*shape, 1), dtype=torch.float32, device=dev), shape=shape
+            )
+            done[group] = Composite(
+                {
+                    k: Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=dev)
+                    for k in flag
+                },
+                shape=shape,
+            )
+        self.observation_spec = Composite(obs, shape=(n,), device=dev)
+        self.action_spec = Composite(act, shape=(n,), device=dev)
+        self.reward_spec = Composite(rew, shape=(n,), device=dev)
+        self.done_spec = Composite({**flag, **done}, shape=(n,), device=dev)
+
+    # ------------------------------------------------------------------------------- helpers
+    def _write_obs(self, i: int, observations: list[np.ndarray]) -> None:
+        for g, idx in self._obs_index.items():
+            buf = self._obs_buf[g][i]
+            for k, j in enumerate(idx):
+                buf[k] = observations[j]
+
+    def _output(self, with_reward: bool) -> TensorDictBase:
+        n, dev = self.batch_size[0], self.device
+        term = torch.from_numpy(self._term_buf.copy()).view(n, 1)
+        trunc = torch.from_numpy(self._trunc_buf.copy()).view(n, 1)
+        done = term | trunc
+        out: dict = {"done": done, "terminated": term, "truncated": trunc}
+        rewards = torch.from_numpy(self._rew_buf.copy())
+        for g, idx in self._obs_index.items():
+            entry = {"observation": torch.from_numpy(self._obs_buf[g].copy())}
+            if g in self.group_map:
+                m = len(idx)
+                entry.update(
+                    done=done.unsqueeze(1).expand(n, m, 1).clone(),
+                    terminated=term.unsqueeze(1).expand(n, m, 1).clone(),
+                    truncated=trunc.unsqueeze(1).expand(n, m, 1).clone(),
+                )
+                if with_reward:
+                    entry["reward"] = rewards[:, self._act_index[g]].unsqueeze(-1)
+            out[g] = TensorDict(entry, batch_size=(n, len(idx)))
+        return TensorDict(out, batch_size=self.batch_size).to(dev)
+
+    def _reset_mask(self, tensordict: TensorDictBase | None) -> np.ndarray:
+        n = self.batch_size[0]
+        if tensordict is None:
+            return np.ones(n, bool)
+        mask = None
+        for key in ("_reset", *((g, "_reset") for g in self.group_map)):
+            value = tensordict.get(key, None)
+            if value is not None:
+                v = value.reshape(n, -1).any(-1).cpu().numpy()
+                mask = v if mask is None else mask | v
+        return np.ones(n, bool) if mask is None else mask
+
+    # ------------------------------------------------------------------------------- EnvBase
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        mask = self._reset_mask(tensordict)
+        for i in np.flatnonzero(mask):
+            seed, self._pending_seeds[i] = self._pending_seeds[i], None
+            self._write_obs(i, self.instances[i].reset(seed))
+            self._ended[i] = False
+            self._term_buf[i] = self._trunc_buf[i] = False
+        return self._output(with_reward=False)
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self._ended.any():
+            raise RuntimeError(
+                f"instances {np.flatnonzero(self._ended).tolist()} ended their episode and were not "
+                "reset: reset them (a '_reset' mask) before stepping, e.g. with env.step_and_maybe_reset."
+            )
+        actions = {
+            g: tensordict.get((g, "action")).detach().cpu().numpy() for g in self.group_map
+        }
+        n_controlled = len(self.instances[0].agents)
+        for i, instance in enumerate(self.instances):
+            flat = [None] * n_controlled
+            for g, idx in self._act_index.items():
+                for k, j in enumerate(idx):
+                    flat[j] = actions[g][i, k]
+            obs, rewards, terminated, truncated = instance.step(flat)
+            self._write_obs(i, obs)
+            self._rew_buf[i] = rewards
+            self._term_buf[i], self._trunc_buf[i] = terminated, truncated
+            self._ended[i] = terminated or truncated
+        return self._output(with_reward=True)
+
+    def _set_seed(self, seed: int | None) -> None:
+        n = self.batch_size[0]
+        self._pending_seeds = [None if seed is None else int(seed) + i for i in range(n)]
