@@ -177,3 +177,75 @@ def test_loaded_policy_runs_unchanged_behind_the_delay_channel(tiny_run):
         .rename_key_(("agents", "true_observation"), OBS)
     )
     assert not torch.equal(_deterministic_actions(policy, truth), td[:, -1][ACTION])
+
+
+def test_running_observation_norm_matches_batch_statistics_and_ships():
+    from torchrl_delay.policies.mappo import RunningObservationNorm
+
+    norm = RunningObservationNorm(OBS, 3)
+    data = torch.randn(1000, 3) * torch.tensor([1.0, 5.0, 0.1]) + torch.tensor([2.0, -1.0, 0.0])
+    for chunk in data.split(300):  # merged chunk by chunk = statistics of the whole
+        norm.update(chunk)
+    assert torch.allclose(norm.mean.float(), data.mean(0), atol=1e-5)
+    assert torch.allclose(norm.var.float(), data.var(0, unbiased=False), atol=1e-4)
+    z = norm(data)
+    assert torch.allclose(z.mean(0), torch.zeros(3), atol=1e-3)
+    norm.update(torch.full((2, 3), float("nan")))  # a NaN row never poisons the statistics
+    assert torch.isfinite(norm.mean).all() and norm.count == 1000
+
+
+def test_obs_norm_statistics_are_seen_by_the_loss_and_shipped(tmp_path):
+    from torchrl_delay.policies.mappo import update_observation_norms
+
+    config = {**TINY, "obs_norm": True}
+    env = make_env(TASK, num_envs=4, seed=0, max_steps=20)
+    loss = make_loss_module(config, env)
+    td = env.rollout(5)
+    update_observation_norms(loss, td)
+    # the functional copy the loss uses holds the very same (updated) buffers
+    buffers = [v for k, v in loss.actor_network_params.items(True, True) if k[-1] == "mean"]
+    assert len(buffers) == 1
+    assert torch.allclose(buffers[0], td[OBS].reshape(-1, 16).double().mean(0))
+    meta = {"task": TASK, "algorithm": "mappo", "config": config}
+    save_policy(loss.actor_network, tmp_path / "norm.pt", meta)
+    policy = load_policy(tmp_path / "norm.pt")
+    first = td[:, 0]
+    assert torch.equal(
+        _deterministic_actions(policy, first), _deterministic_actions(loss.actor_network, first)
+    )
+
+
+def test_multi_group_mappo_on_reacher_trains_and_reloads(tmp_path):
+    pytest.importorskip("gymnasium_robotics")
+    task = "mamujoco/Reacher-2x1"
+    config = {
+        **TINY,
+        "task": task,
+        "name": "tiny_reacher",
+        "group": ["agent_0", "agent_1"],
+        "obs_norm": True,
+        "num_envs": 4,
+        "frames_per_batch": 80,
+        "total_frames": 160,
+        "env": {"max_steps": 10},
+        "eval_episodes": 2,
+        "final_eval_episodes": 2,
+    }
+    summary = train_mappo(config, tmp_path, verbose=False)
+    meta = read_meta(summary["policy"])
+    assert set(meta["dims"]) == {"agent_0", "agent_1"}
+    assert meta["dims"]["agent_0"]["obs_dim"] == 7 and meta["dims"]["agent_1"]["obs_dim"] == 10
+    policy = load_policy(summary["policy"], task=task)
+    env = make_env(task, num_envs=3, seed=0, max_steps=10)
+    td = env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        out = policy(td.clone())
+    for group in ("agent_0", "agent_1"):
+        action = out[group, "action"]
+        assert action.shape == (3, 1, 1) and (action.abs() <= 1).all()
+    # the two groups' actors are distinct networks: the two agents act differently on the same input
+    assert not torch.equal(out["agent_0", "loc"], out["agent_1", "loc"])
+    # each critic sees both groups' observations
+    loss = make_loss_module(config, env)
+    critic = loss.losses["agent_0"].critic_network
+    assert critic.in_keys == [("agent_0", "observation"), ("agent_1", "observation")]

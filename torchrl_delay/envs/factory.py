@@ -37,6 +37,10 @@ Notes:
 * Reacher's agents have different observation sizes (7 and 10) and cannot be stacked in one group, so it
   has one group per agent (``"agent_0"``, ``"agent_1"``, one agent each). Walker2d's two legs both see
   12 features and share the group ``"agent"``. MaMuJoCo's ``float64`` observations become ``float32``.
+* MaMuJoCo actuation smoothing (the paper's, so a world model learns the dynamics and not control
+  jitter): the env executes ``u_t = α u_{t-1} + (1 - α) a_t`` (:class:`~torchrl_delay.envs.ActionSmoothing`)
+  with ``α = action_smoothing``, default :data:`MAMUJOCO_ACTION_SMOOTHING` (0.5; ``0`` turns it off).
+  It is part of the task: policies are trained and evaluated with it.
 * Episode length: ``max_steps`` (or ``max_episode_steps``) sets it for every task (VMAS ``max_steps``,
   MPE ``max_cycles``, default 25; MaMuJoCo the Gymnasium time limit, default 1000 Walker2d, 50 Reacher).
 
@@ -55,7 +59,7 @@ import importlib
 
 from torchrl.envs import EnvBase, TransformedEnv
 
-from torchrl_delay.envs.transforms import ShareAgentFeatures
+from torchrl_delay.envs.transforms import ActionSmoothing, ShareAgentFeatures
 from torchrl_delay.layouts import ObservationLayout, get_layout
 from torchrl_delay.layouts.vmas import BUZZ_WIRE_SHARED_FEATURES
 
@@ -157,8 +161,18 @@ def _make_mpe(name: str, num_envs: int, device, seed: int | None, **kwargs) -> E
     )
 
 
+#: EMA factor of the actuation smoothing of the MaMuJoCo tasks (see ``make_env``).
+MAMUJOCO_ACTION_SMOOTHING = 0.5
+
+
 def _make_mamujoco(
-    scenario: str, agent_conf: str, num_envs: int, device, seed: int | None, **kwargs
+    scenario: str,
+    agent_conf: str,
+    num_envs: int,
+    device,
+    seed: int | None,
+    action_smoothing: float = MAMUJOCO_ACTION_SMOOTHING,
+    **kwargs,
 ) -> EnvBase:
     try:
         from gymnasium_robotics import mamujoco_v1
@@ -178,7 +192,12 @@ def _make_mamujoco(
     agents = instances[0].agents
     # Reacher's agents see 7 and 10 features: they cannot share a (stacked) group.
     groups = {a: [a] for a in agents} if scenario == "Reacher" else {"agent": list(agents)}
-    return MultiAgentBatchEnv(instances, groups, device=device, seed=seed)
+    env = MultiAgentBatchEnv(instances, groups, device=device, seed=seed)
+    if action_smoothing:
+        env = TransformedEnv(
+            env, ActionSmoothing([(g, "action") for g in groups], alpha=action_smoothing)
+        )
+    return env
 
 
 # --------------------------------------------------------------------------------- public API
@@ -198,7 +217,8 @@ def make_env(
         device: the env's device.
         seed: the seed (``set_seed``); mpe2/MaMuJoCo instance ``i`` gets ``seed + i``.
         **task_kwargs: passed to the scenario (``n_agents`` for balance, ``N`` for spread,
-            ``num_adversaries``/``num_good``/``num_obstacles`` for tag, ...); ``max_steps`` (alias
+            ``num_adversaries``/``num_good``/``num_obstacles`` for tag, ``action_smoothing`` for
+            MaMuJoCo, ...); ``max_steps`` (alias
             ``max_episode_steps``) sets the episode length for every task.
 
     Raises:

@@ -37,7 +37,12 @@ import time
 from pathlib import Path
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule, set_composite_lp_aggregate
+from tensordict.nn import (
+    NormalParamExtractor,
+    TensorDictModule,
+    TensorDictSequential,
+    set_composite_lp_aggregate,
+)
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
@@ -49,20 +54,24 @@ from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from torchrl.record.loggers.csv import CSVLogger
 
-from torchrl_delay.envs import make_env
+from torchrl_delay.envs import make_env, task_layout
 from torchrl_delay.experiments.evaluate import episode_returns
 from torchrl_delay.policies.checkpoint import group_dims, load_policy, read_meta, save_policy
 
 __all__ = [
     "DEFAULT_CONFIG",
+    "MultiGroupPPOLoss",
+    "RunningObservationNorm",
     "build_actor",
     "build_critic",
     "compute_advantage",
+    "config_groups",
     "evaluate_policy",
     "make_loss_module",
     "merge_config",
     "ppo_update",
     "train_mappo",
+    "update_observation_norms",
 ]
 
 DEFAULT_CONFIG: dict = {
@@ -71,7 +80,8 @@ DEFAULT_CONFIG: dict = {
     "name": None,  # file stem of the shipped policy; defaults to mappo_<task with / -> _>
     "seed": 0,
     "env": {"max_steps": 100},
-    "group": "agents",
+    "group": "agents",  # or a list of groups (one actor each, e.g. MaMuJoCo Reacher's agent_0/agent_1)
+    "obs_norm": False,  # running observation normalisation inside actor and critic
     "num_envs": 60,
     "frames_per_batch": 6000,
     "total_frames": 600_000,
@@ -127,6 +137,99 @@ def _keys(group: str) -> dict:
     }
 
 
+def config_groups(config: dict) -> list[str]:
+    """The groups a MAPPO config acts for: ``config["group"]`` as a list."""
+    group = config["group"]
+    return [group] if isinstance(group, str) else list(group)
+
+
+class RunningObservationNorm(nn.Module):
+    """``(x - mean) / std`` with statistics accumulated by :meth:`update`, clamped to ``±clip``.
+
+    The statistics are buffers, so they travel in the shipped ``state_dict`` and the loaded policy
+    normalises exactly as at the end of training. They change only when :meth:`update` is called (once
+    per collected batch by :func:`train_mappo`), never in ``forward``: evaluation and the PPO epochs see
+    fixed statistics. Updates are in place, so a loss module holding the same buffers sees them.
+
+    Args:
+        key: the observation entry whose statistics are kept (used by :func:`update_observation_norms`).
+        size: number of features (last dim).
+
+    Example:
+        >>> import torch
+        >>> norm = RunningObservationNorm(("agents", "observation"), 2)
+        >>> norm.update(torch.tensor([[0.0, 10.0], [2.0, 30.0]]))
+        >>> norm(torch.tensor([1.0, 20.0]))
+        tensor([0., 0.])
+    """
+
+    def __init__(self, key, size: int, clip: float = 10.0, eps: float = 1e-4) -> None:
+        super().__init__()
+        self.key = key
+        self.clip, self.eps = float(clip), float(eps)
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(size, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(size, dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        """Merge the statistics of ``x`` (any leading dims, features last), Chan et al.'s formula."""
+        x = x.reshape(-1, x.shape[-1]).to(torch.float64)
+        x = x[torch.isfinite(x).all(-1)]
+        n = x.shape[0]
+        if n == 0:
+            return
+        mean, var = x.mean(0), x.var(0, unbiased=False)
+        total = self.count + n
+        delta = mean - self.mean
+        m2 = self.var * self.count + var * n + delta.pow(2) * self.count * n / total
+        self.mean.add_(delta * n / total)
+        self.var.copy_(m2 / total)
+        self.count.fill_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        mean = self.mean.to(x.dtype)
+        std = (self.var.to(x.dtype) + self.eps).sqrt()
+        return ((x - mean) / std).clamp(-self.clip, self.clip)
+
+
+def update_observation_norms(module: nn.Module, batch) -> None:
+    """Update every :class:`RunningObservationNorm` inside ``module`` (a loss too) from ``batch``.
+
+    A torchrl loss module hides its actor and critic from ``modules()``; their buffers are shared
+    with the loss's functional parameters, so updating them in place updates what the loss uses.
+    """
+    roots = [module]
+    for m in module.modules():
+        roots += [getattr(m, a) for a in ("actor_network", "critic_network") if hasattr(m, a)]
+    seen: set[int] = set()
+    for root in roots:
+        for m in root.modules():
+            if isinstance(m, RunningObservationNorm) and id(m) not in seen:
+                seen.add(id(m))
+                m.update(batch.get(m.key))
+
+
+class _JointCritic(nn.Module):
+    """A centralised value over several groups: all groups' observations (flattened, each normalised
+    when asked) → MLP → one value per agent of the target group."""
+
+    def __init__(self, norms: list[nn.Module], mlp: nn.Module, n_target: int) -> None:
+        super().__init__()
+        self.norms = nn.ModuleList(norms)
+        self.mlp = mlp
+        self.n_target = n_target
+
+    def forward(self, *observations: torch.Tensor) -> torch.Tensor:
+        flat = [n(o).flatten(-2) for n, o in zip(self.norms, observations)]
+        value = self.mlp(torch.cat(flat, -1))
+        return value.unflatten(-1, (self.n_target, 1))
+
+
+def _norm(config: dict, key, size: int) -> nn.Module:
+    return RunningObservationNorm(key, size) if config["obs_norm"] else nn.Identity()
+
+
 def _mlp(cfg: dict, n_in: int, n_out: int, n_agents: int, centralised: bool) -> MultiAgentMLP:
     cells = cfg["num_cells"]
     cells = [cells] if isinstance(cells, int) else list(cells)
@@ -142,24 +245,34 @@ def _mlp(cfg: dict, n_in: int, n_out: int, n_agents: int, centralised: bool) -> 
     )
 
 
-def build_actor(config: dict, env: EnvBase) -> ProbabilisticActor:
+def build_actor(config: dict, env: EnvBase) -> TensorDictModule:
     """The MAPPO actor of ``config`` for ``env``: ``(group, "observation")`` → ``(group, "action")``.
 
+    One :class:`ProbabilisticActor` per group; for several groups (``config["group"]`` a list) they
+    run one after the other in a :class:`~tensordict.nn.TensorDictSequential`.
+
     Example:
-        >>> from torchrl_delay.envs import make_env
+        >>> from torchrl_delay.envs import make_env, task_layout
         >>> env = make_env("vmas/balance", num_envs=2, seed=0, max_steps=5)
         >>> actor = build_actor({"actor": {"num_cells": [32]}}, env)
         >>> actor(env.reset())["agents", "action"].shape
         torch.Size([2, 3, 2])
     """
     config = merge_config(config)
-    group = config["group"]
+    actors = [_group_actor(config, env, g) for g in config_groups(config)]
+    return actors[0] if len(actors) == 1 else TensorDictSequential(*actors)
+
+
+def _group_actor(config: dict, env: EnvBase, group: str) -> ProbabilisticActor:
     keys = _keys(group)
     dims = group_dims(env, group)
     net = nn.Sequential(
+        _norm(config, keys["obs"], dims["obs_dim"]),
         _mlp(config["actor"], dims["obs_dim"], 2 * dims["action_dim"], dims["n_agents"], False),
         NormalParamExtractor(),
     )
+    if not config["obs_norm"]:  # the layout of the checkpoints shipped before obs_norm existed
+        net = nn.Sequential(*list(net)[1:])
     module = TensorDictModule(
         net, in_keys=[keys["obs"]], out_keys=[(group, "loc"), (group, "scale")]
     )
@@ -167,7 +280,7 @@ def build_actor(config: dict, env: EnvBase) -> ProbabilisticActor:
     space = action_spec[keys["action"]].space
     return ProbabilisticActor(
         module=module,
-        spec=action_spec,
+        spec=action_spec[keys["action"]],
         in_keys=[(group, "loc"), (group, "scale")],
         out_keys=[keys["action"]],
         distribution_class=TanhNormal,
@@ -177,53 +290,104 @@ def build_actor(config: dict, env: EnvBase) -> ProbabilisticActor:
     )
 
 
-def build_critic(config: dict, env: EnvBase) -> TensorDictModule:
-    """The centralised MAPPO critic: ``(group, "observation")`` → ``(group, "state_value")``."""
+def build_critic(config: dict, env: EnvBase, group: str | None = None) -> TensorDictModule:
+    """The centralised MAPPO critic of ``group`` → ``(group, "state_value")``.
+
+    One group: a centralised :class:`MultiAgentMLP` over the group's observations. Several groups:
+    every group's value sees the observations of *all* groups (flattened and concatenated).
+    """
     config = merge_config(config)
-    group = config["group"]
+    groups = config_groups(config)
+    group = groups[0] if group is None else group
     keys = _keys(group)
     dims = group_dims(env, group)
-    net = _mlp(config["critic"], dims["obs_dim"], 1, dims["n_agents"], True)
-    return TensorDictModule(net, in_keys=[keys["obs"]], out_keys=[keys["value"]])
+    if len(groups) == 1:
+        net = _mlp(config["critic"], dims["obs_dim"], 1, dims["n_agents"], True)
+        if config["obs_norm"]:
+            net = nn.Sequential(_norm(config, keys["obs"], dims["obs_dim"]), net)
+        return TensorDictModule(net, in_keys=[keys["obs"]], out_keys=[keys["value"]])
+    all_dims = {g: group_dims(env, g) for g in groups}
+    cells = config["critic"]["num_cells"]
+    cells = [cells] if isinstance(cells, int) else list(cells)
+    layers, n_in = [], sum(d["n_agents"] * d["obs_dim"] for d in all_dims.values())
+    act = _ACTIVATIONS[config["critic"].get("activation", "tanh")]
+    for width in cells:
+        layers += [nn.Linear(n_in, width), act()]
+        n_in = width
+    layers.append(nn.Linear(n_in, dims["n_agents"]))
+    norms = [_norm(config, (g, "observation"), all_dims[g]["obs_dim"]) for g in groups]
+    net = _JointCritic(norms, nn.Sequential(*layers), dims["n_agents"])
+    return TensorDictModule(
+        net, in_keys=[(g, "observation") for g in groups], out_keys=[keys["value"]]
+    )
 
 
-def make_loss_module(config: dict, env: EnvBase) -> ClipPPOLoss:
-    """``ClipPPOLoss`` over a fresh actor (:func:`build_actor`) and critic, with GAE and group keys."""
+class MultiGroupPPOLoss(nn.Module):
+    """One :class:`ClipPPOLoss` per group (its own actor, a critic over all groups), terms summed.
+
+    For tasks whose agents cannot share one group (MaMuJoCo Reacher's agents see 7 and 10 features).
+    ``actor_network`` is the joint policy (the groups' actors in sequence), as for a single loss.
+    """
+
+    def __init__(self, losses: dict[str, ClipPPOLoss]) -> None:
+        super().__init__()
+        self.losses = nn.ModuleDict(losses)
+        self.actor_network = TensorDictSequential(*[lo.actor_network for lo in losses.values()])
+
+    def forward(self, batch) -> dict[str, torch.Tensor]:
+        out: dict[str, torch.Tensor] = {}
+        for loss in self.losses.values():
+            for k, v in loss(batch).items():
+                if k.startswith("loss_"):
+                    out[k] = out.get(k, 0.0) + v
+        return out
+
+
+def make_loss_module(config: dict, env: EnvBase) -> ClipPPOLoss | MultiGroupPPOLoss:
+    """``ClipPPOLoss`` over a fresh actor (:func:`build_actor`) and critic, with GAE and group keys;
+    a :class:`MultiGroupPPOLoss` of one per group for several groups."""
     config = merge_config(config)
-    keys = _keys(config["group"])
-    loss = ClipPPOLoss(
-        actor_network=build_actor(config, env),
-        critic_network=build_critic(config, env),
-        clip_epsilon=config["clip_epsilon"],
-        entropy_coeff=config["entropy_coeff"],
-        critic_coeff=config["critic_coeff"],
-        loss_critic_type=config["loss_critic_type"],
-        normalize_advantage=config["normalize_advantage"],
-    )
-    loss.set_keys(
-        reward=keys["reward"],
-        action=keys["action"],
-        sample_log_prob=keys["log_prob"],
-        value=keys["value"],
-        done=keys["done"],
-        terminated=keys["terminated"],
-    )
-    loss.make_value_estimator(ValueEstimators.GAE, gamma=config["gamma"], lmbda=config["lmbda"])
-    return loss
-
-
-def compute_advantage(loss: ClipPPOLoss, batch) -> None:
-    """GAE advantage and value target of ``batch`` (in place), with the current critic."""
-    with torch.no_grad():
-        loss.value_estimator(
-            batch,
-            params=loss.critic_network_params,
-            target_params=loss.target_critic_network_params,
+    losses = {}
+    for group in config_groups(config):
+        keys = _keys(group)
+        loss = ClipPPOLoss(
+            actor_network=_group_actor(config, env, group),
+            critic_network=build_critic(config, env, group),
+            clip_epsilon=config["clip_epsilon"],
+            entropy_coeff=config["entropy_coeff"],
+            critic_coeff=config["critic_coeff"],
+            loss_critic_type=config["loss_critic_type"],
+            normalize_advantage=config["normalize_advantage"],
         )
+        loss.set_keys(
+            reward=keys["reward"],
+            action=keys["action"],
+            sample_log_prob=keys["log_prob"],
+            value=keys["value"],
+            done=keys["done"],
+            terminated=keys["terminated"],
+        )
+        loss.make_value_estimator(
+            ValueEstimators.GAE, gamma=config["gamma"], lmbda=config["lmbda"]
+        )
+        losses[group] = loss
+    return next(iter(losses.values())) if len(losses) == 1 else MultiGroupPPOLoss(losses)
+
+
+def compute_advantage(loss: ClipPPOLoss | MultiGroupPPOLoss, batch) -> None:
+    """GAE advantage and value target of ``batch`` (in place), with the current critic(s)."""
+    losses = loss.losses.values() if isinstance(loss, MultiGroupPPOLoss) else [loss]
+    with torch.no_grad():
+        for lo in losses:
+            lo.value_estimator(
+                batch,
+                params=lo.critic_network_params,
+                target_params=lo.target_critic_network_params,
+            )
 
 
 def ppo_update(
-    loss: ClipPPOLoss, optim: torch.optim.Optimizer, batch, config: dict, rb=None
+    loss: ClipPPOLoss | MultiGroupPPOLoss, optim: torch.optim.Optimizer, batch, config: dict, rb=None
 ) -> dict:
     """One MAPPO update on a collected batch (group-level done keys): GAE, then minibatch epochs.
 
@@ -275,7 +439,7 @@ def evaluate_policy(
     with torch.random.fork_rng(devices=[]), set_exploration_type(mode):
         torch.manual_seed(seed)
         env = make_env(task, num_envs=num_episodes, seed=seed, **env_kwargs)
-        return episode_returns(env, policy, max_steps)
+        return episode_returns(env, policy, max_steps, reward_key=task_layout(task))
 
 
 def _git_commit(cwd: Path) -> tuple[str | None, bool | None]:
@@ -365,14 +529,27 @@ def _train_mappo(config: dict, out_dir, resume, verbose: bool) -> dict:
     state_path = out_dir / f"{name}_train_state.pt"
     policy_path = out_dir / f"{name}.pt"
     curve_path = out_dir / f"{name}_curve.csv"
-    task, group = config["task"], config["group"]
-    keys = _keys(group)
+    task, groups = config["task"], config_groups(config)
+    keys = _keys(groups[0])  # logging: the first group's (team) reward
     seed = int(config["seed"])
     torch.manual_seed(seed)
 
     base_env = make_env(task, num_envs=config["num_envs"], seed=seed, **config["env"])
     env = TransformedEnv(
-        base_env, RewardSum(in_keys=[keys["reward"]], out_keys=[keys["episode_reward"]])
+        base_env,
+        RewardSum(
+            in_keys=[_keys(g)["reward"] for g in groups],
+            out_keys=[_keys(g)["episode_reward"] for g in groups],
+        ),
+    )
+    # The losses want done flags beside each group's reward; VMAS has env-level ones only.
+    missing = [g for g in groups if (g, "done") not in env.done_keys]
+    if missing and len(groups) > 1:
+        raise ValueError(f"groups {missing} have no group-level done entries in {task!r}.")
+    postproc = (
+        DoneTransform(in_keys=["done", "terminated"], reward_key=keys["reward"])
+        if missing
+        else None
     )
     loss = make_loss_module(config, env)
     actor = loss.actor_network
@@ -415,8 +592,8 @@ def _train_mappo(config: dict, out_dir, resume, verbose: bool) -> dict:
                 "task": task,
                 "algorithm": "mappo",
                 "config": config,
-                "group": group,
-                "dims": {group: group_dims(env, group)},
+                "group": config["group"],
+                "dims": {g: group_dims(env, g) for g in groups},
                 "frames": frames,
                 "iteration": it,
                 "wall_time_s": round(wall, 1),
@@ -439,7 +616,7 @@ def _train_mappo(config: dict, out_dir, resume, verbose: bool) -> dict:
             actor,
             frames_per_batch=fpb,
             total_frames=remaining - remaining % fpb,
-            postproc=DoneTransform(in_keys=["done", "terminated"], reward_key=keys["reward"]),
+            postproc=postproc,
             auto_register_policy_transforms=False,  # a feed-forward policy: no InitTracker needed
         )
     p_start = time.process_time()
@@ -451,6 +628,8 @@ def _train_mappo(config: dict, out_dir, resume, verbose: bool) -> dict:
     for batch in collector or ():
         t_collect = time.perf_counter() - t_last
         t0 = time.perf_counter()
+        if config["obs_norm"]:
+            update_observation_norms(loss, batch)
         stats = ppo_update(loss, optim, batch, config, rb)
         collector.update_policy_weights_()
         t_train = time.perf_counter() - t0
