@@ -4,7 +4,8 @@ Data: the task's heuristic acting on the true observation for ``vmas/balance`` (
 ``benchmarks/filter_rmse.py``), random actions for the other tasks unless ``--policy`` is given
 (``random``, ``heuristic`` or a shipped policy checkpoint). Outputs in ``--out``:
 
-* ``<task>.pt`` (``/`` → ``_``): the checkpoint, for ``load_world_model`` and
+* ``<task>.pt`` (``/`` → ``_``; ``<task>_<group>.pt`` for each group of a multi-group task such as
+  MaMuJoCo Reacher): the checkpoint, for ``load_world_model`` and
   ``benchmarks/filter_rmse.py --world-model``;
 * ``<task>_curves.json``: per-epoch train/validation normalised MSE, ``Q``, timings, arguments;
 * ``<task>_convergence.png``: the convergence plot (the paper's figure, one task);
@@ -91,6 +92,13 @@ def main() -> None:
     parser.add_argument("--select-on", choices=("one_step", "open_loop"), default="one_step")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--group",
+        action="append",
+        default=None,
+        help="the layout group to model (repeatable); default every group of the layout. A task "
+        "with several groups (MaMuJoCo Reacher) gets one checkpoint per group, <task>_<group>.pt",
+    )
     parser.add_argument("--out", default="results/world_models/")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -102,8 +110,16 @@ def main() -> None:
         policy = load_policy(policy, task=args.task)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    name = args.task.replace("/", "_")
+    layout = task_layout(args.task)
+    groups = args.group or [g.group for g in layout.groups]
+    for group in groups:
+        stem = args.task.replace("/", "_")
+        name = stem if len(layout.groups) == 1 else f"{stem}_{group}"
+        train_group(args, layout, group, policy, policy_name, out, name)
 
+
+def train_group(args, layout, group: str, policy, policy_name: str, out: Path, name: str) -> None:
+    """Collect the streams of ``group``, train its model, write ``<name>.pt|_curves.json|.png``."""
     t0 = time.perf_counter()
     buffer = collect_streams(
         args.task,
@@ -112,16 +128,20 @@ def main() -> None:
         frames=args.frames,
         seed=args.seed,
         max_steps=args.max_steps,
+        group=group,
         keep_last_fraction=args.keep_last_fraction,
         progress=True,
     )
     collect_s = time.perf_counter() - t0
-    print(f"collected {len(buffer)} stream transitions in {collect_s:.1f} s ({policy_name} policy)")
-    layout = task_layout(args.task)
+    print(
+        f"collected {len(buffer)} stream transitions of group {group!r} in {collect_s:.1f} s "
+        f"({policy_name} policy)"
+    )
     shutil.rmtree(out / "csv" / name, ignore_errors=True)  # the CSV logger appends: start afresh
     model, history = train_world_model(
         buffer,
         layout,
+        group=group,
         hidden_size=args.hidden,
         num_layers=args.layers,
         epochs=args.epochs,
@@ -137,7 +157,9 @@ def main() -> None:
         log_dir=str(out / "csv"),
         exp_name=name,
     )
-    history.update(task=args.task, policy=policy_name, args=vars(args), collect_s=collect_s)
+    history.update(
+        task=args.task, group=group, policy=policy_name, args=vars(args), collect_s=collect_s
+    )
     summary = {
         k: history[k]
         for k in (
@@ -150,10 +172,10 @@ def main() -> None:
             "wall_time_s",
         )
     }
-    save_world_model(model, out / f"{name}.pt", args.task, layout, metadata=summary)
+    save_world_model(model, out / f"{name}.pt", args.task, layout, group=group, metadata=summary)
     with open(out / f"{name}_curves.json", "w") as f:
         json.dump(history, f, indent=2)
-    plot(history, args.task, out / f"{name}_convergence.png")
+    plot(history, f"{args.task} ({group})", out / f"{name}_convergence.png")
     i = history["best_epoch"] - 1
     print(
         f"\n{args.task}: best epoch {history['best_epoch']}/{history['epochs_run']}, normalised MSE "

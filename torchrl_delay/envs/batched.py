@@ -280,7 +280,9 @@ class MultiAgentBatchEnv(EnvBase):
             g: [order.index(a) for a in agents]
             for g, agents in {**self.group_map, **self.scripted_group_map}.items()
         }
-        self._act_index = {g: [first.agents.index(a) for a in agents] for g, agents in group_map.items()}
+        self._act_index = {
+            g: [first.agents.index(a) for a in agents] for g, agents in group_map.items()
+        }
         self._make_specs(first)
         self._obs_buf = {
             g: np.zeros((n, len(idx), *first.observation_space(order[idx[0]]).shape), np.float32)
@@ -305,10 +307,14 @@ class MultiAgentBatchEnv(EnvBase):
         for group, agents in {**self.group_map, **self.scripted_group_map}.items():
             spaces = [first.observation_space(a) for a in agents]
             if any(s.shape != spaces[0].shape for s in spaces):
-                raise ValueError(f"group {group!r} mixes observation shapes {[s.shape for s in spaces]}.")
+                raise ValueError(
+                    f"group {group!r} mixes observation shapes {[s.shape for s in spaces]}."
+                )
             shape = (n, len(agents))
             obs[group] = Composite(
-                observation=Unbounded(shape=(*shape, *spaces[0].shape), dtype=torch.float32, device=dev),
+                observation=Unbounded(
+                    shape=(*shape, *spaces[0].shape), dtype=torch.float32, device=dev
+                ),
                 shape=shape,
             )
             if group not in self.group_map:
@@ -323,10 +329,7 @@ class MultiAgentBatchEnv(EnvBase):
                 reward=Unbounded(shape=(*shape, 1), dtype=torch.float32, device=dev), shape=shape
             )
             done[group] = Composite(
-                {
-                    k: Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=dev)
-                    for k in flag
-                },
+                {k: Categorical(2, shape=(*shape, 1), dtype=torch.bool, device=dev) for k in flag},
                 shape=shape,
             )
         self.observation_spec = Composite(obs, shape=(n,), device=dev)
@@ -390,9 +393,7 @@ class MultiAgentBatchEnv(EnvBase):
                 f"instances {np.flatnonzero(self._ended).tolist()} ended their episode and were not "
                 "reset: reset them (a '_reset' mask) before stepping, e.g. with env.step_and_maybe_reset."
             )
-        actions = {
-            g: tensordict.get((g, "action")).detach().cpu().numpy() for g in self.group_map
-        }
+        actions = {g: tensordict.get((g, "action")).detach().cpu().numpy() for g in self.group_map}
         n_controlled = len(self.instances[0].agents)
         for i, instance in enumerate(self.instances):
             flat = [None] * n_controlled

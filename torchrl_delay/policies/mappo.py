@@ -367,9 +367,7 @@ def make_loss_module(config: dict, env: EnvBase) -> ClipPPOLoss | MultiGroupPPOL
             done=keys["done"],
             terminated=keys["terminated"],
         )
-        loss.make_value_estimator(
-            ValueEstimators.GAE, gamma=config["gamma"], lmbda=config["lmbda"]
-        )
+        loss.make_value_estimator(ValueEstimators.GAE, gamma=config["gamma"], lmbda=config["lmbda"])
         losses[group] = loss
     return next(iter(losses.values())) if len(losses) == 1 else MultiGroupPPOLoss(losses)
 
@@ -387,7 +385,11 @@ def compute_advantage(loss: ClipPPOLoss | MultiGroupPPOLoss, batch) -> None:
 
 
 def ppo_update(
-    loss: ClipPPOLoss | MultiGroupPPOLoss, optim: torch.optim.Optimizer, batch, config: dict, rb=None
+    loss: ClipPPOLoss | MultiGroupPPOLoss,
+    optim: torch.optim.Optimizer,
+    batch,
+    config: dict,
+    rb=None,
 ) -> dict:
     """One MAPPO update on a collected batch (group-level done keys): GAE, then minibatch epochs.
 

@@ -1,0 +1,105 @@
+"""All shipped world models on one figure and one table (the paper's MSE-convergence figure).
+
+Reads every ``<name>_curves.json`` that ``benchmarks/train_world_model.py`` wrote into ``--dir`` (the
+shipped models, not the sub-folders of ablations) and writes:
+
+* ``convergence_all.png``: validation (solid) and training (dotted) normalised one-step MSE per
+  epoch, one colour per task (and group), log scale, best epoch marked;
+* ``summary.md``: per model the data (policy, stream transitions), the best epoch of the run, the
+  final normalised validation MSE, the validation open-loop RMSE, and whether it converged within 15
+  epochs (best epoch ≤ 15, the paper's figure).
+
+Normalised MSE (see :mod:`torchrl_delay.world_model.train`): per component, the one-step MSE divided
+by the variance of the one-step change Δ, averaged over components — a predictor of the mean change
+scores about 1, a perfect one 0.
+
+Run::
+
+    python benchmarks/world_model_report.py [--dir results/world_models]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def load_curves(folder: Path) -> list[dict]:
+    runs = []
+    for path in sorted(folder.glob("*_curves.json")):
+        with open(path) as f:
+            h = json.load(f)
+        h["_name"] = path.name[: -len("_curves.json")]
+        runs.append(h)
+    return runs
+
+
+def label(h: dict) -> str:
+    group = h.get("group")
+    return h["task"] + (f" ({group})" if group and h["_name"].endswith(group) else "")
+
+
+def table(runs: list[dict]) -> str:
+    lines = [
+        "| model | data (policy) | stream transitions train/val | best epoch / run | "
+        "val nMSE | val open-loop RMSE | converged ≤ 15 epochs |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for h in runs:
+        i = h["best_epoch"] - 1
+        horizon = h["config"].get("open_loop_horizon")
+        ol = h.get("val_open_loop_rmse") or [float("nan")] * h["epochs_run"]
+        policy = Path(str(h.get("policy", "?"))).name
+        lines.append(
+            f"| {label(h)} | {policy} | {h['n_train']}/{h['n_val']} | "
+            f"{h['best_epoch']} / {h['epochs_run']} | {h['val_nmse'][i]:.3f} | "
+            f"{ol[i]:.4f} @{horizon} | {'yes' if h['best_epoch'] <= 15 else 'no'} |"
+        )
+    return "\n".join(lines)
+
+
+def plot(runs: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for k, h in enumerate(runs):
+        color = f"C{k % 10}"
+        ax.plot(h["epoch"], h["val_nmse"], "-", color=color, label=label(h))
+        ax.plot(h["epoch"], h["train_nmse"], ":", color=color, lw=1)
+        i = h["best_epoch"] - 1
+        ax.plot(h["epoch"][i], h["val_nmse"][i], "o", color=color, ms=4)
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("normalised MSE (one step)")
+    ax.set_title("GRU world models: validation (solid), train (dotted), best epoch (dot)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--dir", default="results/world_models")
+    args = parser.parse_args(argv)
+    folder = Path(args.dir)
+    runs = load_curves(folder)
+    if not runs:
+        raise SystemExit(f"no *_curves.json in {folder}: train models with train_world_model.py")
+    text = table(runs)
+    print(text)
+    (folder / "summary.md").write_text(
+        "World models (`python benchmarks/world_model_report.py`); each row's command is in "
+        "its `<name>_curves.json` (`args`).\n\n" + text + "\n"
+    )
+    plot(runs, folder / "convergence_all.png")
+    print(f"wrote {folder / 'summary.md'} and {folder / 'convergence_all.png'}")
+
+
+if __name__ == "__main__":
+    main()
