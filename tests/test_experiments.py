@@ -5,14 +5,23 @@ from __future__ import annotations
 import csv
 import math
 import os
+import sys
 
 import pytest
+import torch
+from tensordict import TensorDict
 
 from torchrl_delay.channel import GilbertElliottLoss, RDCUniformDelay, UniformDelay
+from torchrl_delay.envs import task_layout
+from torchrl_delay.experiments import runner
+from torchrl_delay.experiments.backends import map_jobs
+from torchrl_delay.experiments.evaluate import returns_from_rollout, reward_keys
 from torchrl_delay.experiments.runner import recovery, run_experiment
 from torchrl_delay.experiments.settings import parse_setting
+from torchrl_delay.layouts import get_layout
 
 POLICY = "results/policies/mappo_vmas_balance.pt"
+WORLD_MODEL = "results/world_models/vmas_balance.pt"
 
 
 def test_parse_settings():
@@ -70,3 +79,201 @@ def test_runner_is_reproducible_and_writes_its_outputs(tmp_path):
     with open(tmp_path / "a" / "results.csv") as f:
         assert len(list(csv.DictReader(f))) == len(rows)
     assert "ρ kinematic" in (tmp_path / "a" / "table.md").read_text()
+
+
+# ----------------------------------------------------------------------------- multi-group returns
+def _rollout(rewards: dict, done_at: list[int | None], steps: int):
+    """A fake ``[B, T]`` rollout: ``rewards`` maps group → ``[B, T, n_agents, 1]``; env ``b`` is done
+    at step ``done_at[b]`` (``None``: never)."""
+    done = torch.zeros(len(done_at), steps, 1, dtype=torch.bool)
+    for b, t in enumerate(done_at):
+        if t is not None:
+            done[b, t:] = True
+    nxt = {group: {"reward": r} for group, r in rewards.items()}
+    return TensorDict({"next": {**nxt, "done": done}}, batch_size=[len(done_at), steps])
+
+
+def test_returns_average_over_all_agents_of_all_groups():
+    # group a: 2 agents, rewards 1 and 3 per step; group b: 1 agent, reward 8 per step -> mean 4 per step
+    steps = 4
+    a = torch.tensor([1.0, 3.0]).view(1, 1, 2, 1).expand(2, steps, 2, 1)
+    b = torch.full((2, steps, 1, 1), 8.0)
+    td = _rollout({"a": a, "b": b}, done_at=[None, 1], steps=steps)
+    both = returns_from_rollout(td, [("a", "reward"), ("b", "reward")])
+    assert both.tolist() == [16.0, 8.0], "4 per step: 4 steps, and 2 steps up to the first done"
+    # not the first group only (the old behaviour), and not the mean of the group means ((2 + 8) / 2)
+    assert returns_from_rollout(td, ("a", "reward")).tolist() == [8.0, 4.0]
+    assert both.tolist() != [20.0, 10.0]
+
+
+def test_team_reward_return_is_the_team_reward_and_layout_gives_every_group():
+    layout = get_layout("mamujoco/Reacher-2x1")
+    assert reward_keys(layout) == [("agent_0", "reward"), ("agent_1", "reward")]
+    team = torch.arange(3.0).view(1, 3, 1, 1).expand(2, 3, 1, 1)  # 0, 1, 2 per step
+    td = _rollout({"agent_0": team, "agent_1": team.clone()}, done_at=[None, None], steps=3)
+    assert returns_from_rollout(td, layout).tolist() == [3.0, 3.0], "team reward, not doubled"
+    # single group: identical to the mean over the group's agents (what the runner always reported)
+    balance = task_layout("vmas/balance")
+    r = torch.rand(3, 5, 3, 1)
+    td = _rollout({"agents": r}, done_at=[None, 2, 0], steps=5)
+    mask = torch.tensor([[1, 1, 1, 1, 1], [1, 1, 1, 0, 0], [1, 0, 0, 0, 0]], dtype=torch.bool)
+    expected = (r.mean((-2, -1)) * mask).sum(-1)
+    assert torch.equal(returns_from_rollout(td, balance), expected)
+    with pytest.raises(ValueError, match="No reward keys"):
+        reward_keys([])
+
+
+# ----------------------------------------------------------------------------- backends
+def test_map_jobs_keeps_job_order_and_shows_progress(capsys):
+    out = map_jobs(
+        math.factorial, [5, 1, 3], desc="bar", describe=lambda job, res: f"job {job} -> {res}"
+    )
+    assert out == [120, 1, 6]
+    err = capsys.readouterr().err
+    assert "bar" in err and "3/3" in err and "job 3 -> 6" in err, err
+    with pytest.raises(ValueError, match="unknown backend"):
+        map_jobs(math.factorial, [1], "threads")
+    with pytest.raises(ValueError, match="workers"):
+        map_jobs(math.factorial, [1], "process", workers=0)
+
+
+def test_process_backend_raises_a_failing_job():
+    # math.factorial: picklable by reference (the worker does not import this test module) and a
+    # job that fails in the worker (ValueError on a negative number)
+    with pytest.raises(ValueError, match="negative"):
+        map_jobs(math.factorial, [1, -1, 2], "process", workers=1, progress=False)
+
+
+class _FakeRay:
+    """Stands in for the ``ray`` module: records ``ray.init`` and runs tasks inline."""
+
+    def __init__(self, initialized: bool = False) -> None:
+        self.initialized, self.inits, self.shutdowns = initialized, [], 0
+
+    def is_initialized(self):
+        return self.initialized
+
+    def init(self, address=None, **kwargs):
+        self.inits.append({"address": address, **kwargs})
+        self.initialized = True
+
+    def shutdown(self):
+        self.shutdowns += 1
+        self.initialized = False
+
+    def remote(self, **options):
+        assert options == {"num_cpus": 1}
+        return lambda f: type("Task", (), {"remote": staticmethod(lambda *a: ("ref", f(*a)))})
+
+    def put(self, obj):
+        return obj
+
+    def wait(self, refs, num_returns=1):
+        return refs[:num_returns], refs[num_returns:]
+
+    def get(self, ref):
+        return ref[1]
+
+    def cancel(self, ref):
+        pass
+
+
+def test_ray_backend_address_and_lifecycle(monkeypatch):
+    fake = _FakeRay()
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    assert map_jobs(math.factorial, [2, 3], "ray", workers=3, progress=False) == [2, 6]
+    assert fake.inits == [{"address": None, "num_cpus": 3, "include_dashboard": False}]
+    assert fake.shutdowns == 1, "a local instance started for the sweep is shut down"
+    fake = _FakeRay()
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    env = {"working_dir": "."}
+    map_jobs(
+        math.factorial,
+        [2],
+        "ray",
+        ray_address="auto",
+        ray_init_kwargs={"runtime_env": env},
+        progress=False,
+    )
+    assert fake.inits == [{"address": "auto", "runtime_env": env}], "no local options for a cluster"
+    assert fake.shutdowns == 1, "our connection is closed (ray.shutdown only disconnects a driver)"
+    fake = _FakeRay(initialized=True)
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    map_jobs(math.factorial, [2], "ray", progress=False)
+    assert fake.inits == [] and fake.shutdowns == 0, "an initialised Ray is used as is"
+
+
+def test_context_is_built_once_per_process_and_run(monkeypatch):
+    built = []
+    monkeypatch.setattr(runner, "_Context", lambda config: built.append(config) or object())
+    first = runner._context("run-1", {"x": 1})
+    assert runner._context("run-1", {"x": 1}) is first and len(built) == 1
+    assert runner._context("run-2", {"x": 1}) is not first and len(built) == 2
+    assert list(runner._CONTEXTS) == ["run-2"], "one context per process"
+    runner._CONTEXTS.clear()
+
+
+TINY = {
+    "task": "vmas/balance",
+    "policy": POLICY,
+    "world_model": WORLD_MODEL,
+    "methods": ["stale", "gru_kalman"],
+    "settings": ["fixed:4+bernoulli:0.2"],
+    "seeds": [0, 1],
+    "episodes": 2,
+    "max_steps": 6,
+    "progress": False,
+}
+needs_checkpoints = pytest.mark.skipif(
+    not (os.path.exists(POLICY) and os.path.exists(WORLD_MODEL)),
+    reason="needs the shipped balance policy and world model",
+)
+
+
+def _csv_rows(out_dir) -> list[dict]:
+    with open(os.path.join(out_dir, "results.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def sequential_rows(tmp_path_factory) -> list[dict]:
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("sequential")
+    run_experiment({**TINY, "out_dir": str(out)})
+    return _csv_rows(out)
+
+
+@needs_checkpoints
+def test_process_backend_gives_the_sequential_rows(sequential_rows, tmp_path, capsys):
+    assert len(sequential_rows) == 2 * 2
+    config = {**TINY, "backend": "process", "workers": 2, "progress": True}
+    run_experiment({**config, "out_dir": str(tmp_path)})
+    assert _csv_rows(tmp_path) == sequential_rows, "rows in job order, the same numbers"
+    assert "4/4" in capsys.readouterr().err, "progress over completed jobs of the pool"
+    by = {(r["method"], r["seed"]): r["mean_return"] for r in sequential_rows}
+    assert by[("stale", "0")] != by[("gru_kalman", "0")], (
+        "the methods differ, so equality means something"
+    )
+
+
+@needs_checkpoints
+def test_ray_backend_tiny_sweep_on_a_local_instance(sequential_rows, tmp_path, capsys):
+    ray = pytest.importorskip("ray")
+    config = {**TINY, "backend": "ray", "workers": 2, "progress": True, "out_dir": str(tmp_path)}
+    run_experiment(config)
+    assert not ray.is_initialized(), "the local instance is shut down after the sweep"
+    assert _csv_rows(tmp_path) == sequential_rows
+    assert "4/4" in capsys.readouterr().err, "progress over completed Ray tasks"
+
+
+@needs_checkpoints
+def test_world_model_per_group_mapping(sequential_rows, tmp_path):
+    run_experiment({**TINY, "world_model": {"agents": WORLD_MODEL}, "out_dir": str(tmp_path)})
+    assert _csv_rows(tmp_path) == sequential_rows, "the mapping form loads the same model"
+    models = runner._load_world_models(
+        {"agents": WORLD_MODEL}, TINY["task"], task_layout(TINY["task"])
+    )
+    assert list(models) == ["agents"] and type(models["agents"]).__name__ == "GRUWorldModel"
+    for bad, match in [({"adversary": WORLD_MODEL}, "no path for \\['agents'\\]"), (3, "path or")]:
+        with pytest.raises((ValueError, TypeError), match=match):
+            run_experiment({**TINY, "world_model": bad, "out_dir": str(tmp_path / "bad")})

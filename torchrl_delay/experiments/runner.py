@@ -12,6 +12,21 @@ seeds ± std, and the recovery ratio ρ = (R − R_stale) / (R_undelayed − R_s
 methods), ``return_vs_delay.png`` (fixed-delay settings). Scalars also go through a torchrl
 ``CSVLogger`` (and ``WandbLogger`` in offline mode with ``wandb: true``).
 
+Backends (``backend``, see :mod:`torchrl_delay.experiments.backends`): the jobs (method, setting,
+seed) are independent, so they run ``sequential`` (default), in a local ``process`` pool of ``workers``
+processes, or as ``ray`` tasks (``ray_address``: ``None`` starts a local instance with ``workers``
+CPUs, ``"auto"`` joins a running cluster). Only the config travels: each worker builds the experiment's
+context (policy, world model, calibration rollout) once, on its first job, and caches it for the rest
+of the run, so every backend computes the same numbers from the same seeds.
+
+World models (``world_model``): one checkpoint path, used for every group of the layout (the model of
+the checkpoint's group), or a mapping ``{group: path}`` with a path for each group of the layout
+(tasks with several controlled groups, e.g. MaMuJoCo Reacher-2x1's ``agent_0`` and ``agent_1``); each
+checkpoint is checked against its group's layout.
+
+Returns: the episode return is the sum over steps of the mean reward over all agents of all groups of
+the layout (:mod:`torchrl_delay.experiments.evaluate`).
+
 Example:
     >>> from torchrl_delay.experiments.runner import default_config
     >>> config = default_config()
@@ -22,20 +37,22 @@ Example:
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import os
 import statistics
 import time
-from collections.abc import Iterable
+import uuid
+from collections.abc import Iterable, Mapping
 
 import torch
 from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from tqdm import tqdm
 
 from torchrl_delay.channel import DelayChannel, ObservationNoise
 from torchrl_delay.envs import make_env, task_layout
+from torchrl_delay.experiments.backends import BACKENDS, map_jobs
 from torchrl_delay.experiments.evaluate import returns_from_rollout
 from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_setting
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, one_step_error
@@ -58,7 +75,19 @@ def default_config() -> dict:
         "out_dir": "outputs/quickstart",
         "wandb": False,
         "progress": True,
+        # execution only (never changes a number): see torchrl_delay.experiments.backends
+        "backend": "sequential",
+        "workers": None,  # process pool size / local Ray CPUs; None = os.cpu_count()
+        "ray_address": None,  # None = start a local Ray instance; "auto" = join a running cluster
+        "ray_runtime_env": None,  # passed to ray.init(runtime_env=...) (e.g. {"working_dir": "."})
     }
+
+
+#: Config keys that only say how the jobs are executed and written; they never enter a number, so
+#: they are left out of the per-worker context cache key.
+_EXECUTION_KEYS = frozenset(
+    {"out_dir", "wandb", "progress", "backend", "workers", "ray_address", "ray_runtime_env"}
+)
 
 
 class _Context:
@@ -73,11 +102,8 @@ class _Context:
         self.policy = load_policy(config["policy"], task=self.task)
         self.kinematic = DampedKinematic(config["gamma_kinematic"])
         self.world_model = None
-        needs_gru = any(m.startswith("gru") for m in config["methods"])
-        if needs_gru:
-            from torchrl_delay.world_model import load_world_model
-
-            self.world_model = load_world_model(config["world_model"], task=self.task)
+        if any(m.startswith("gru") for m in config["methods"]):
+            self.world_model = _load_world_models(config["world_model"], self.task, self.layout)
         # delay-free calibration rollout of the policy: Q of the kinematic model, noise scales
         env = TransformedEnv(
             make_env(
@@ -125,16 +151,63 @@ class _Context:
         return out
 
     def evaluate(self, method: str, setting: DelaySetting, seed: int) -> torch.Tensor:
+        """Episode returns ``[episodes]`` of one job: a function of (config, method, setting, seed).
+
+        The global torch RNG is also seeded from ``seed`` (in a forked RNG state, the caller's is
+        untouched), so that anything drawing from it gives the same draws whichever jobs a worker
+        ran before: the env and the channel have their own seeded generators already.
+        """
         c = self.config
-        env = TransformedEnv(
-            make_env(self.task, num_envs=c["episodes"], seed=seed, max_steps=c["max_steps"]),
-            Compose(*self.transforms(method, setting)),
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            env = TransformedEnv(
+                make_env(self.task, num_envs=c["episodes"], seed=seed, max_steps=c["max_steps"]),
+                Compose(*self.transforms(method, setting)),
+            )
+            env.set_seed(seed)
+            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+                td = env.rollout(c["max_steps"], self.policy, break_when_any_done=False)
+        return returns_from_rollout(td, self.layout)  # mean over all agents of all groups
+
+
+def _world_model_paths(spec: str | Mapping[str, str], layout) -> str | dict[str, str]:
+    """Validate the ``world_model`` option: one path, or a ``{group: path}`` covering the layout."""
+    if isinstance(spec, (str, os.PathLike)):
+        return os.fspath(spec)
+    if not isinstance(spec, Mapping):
+        raise TypeError(
+            f"world_model must be a path or a {{group: path}} mapping, got {type(spec).__name__}."
         )
-        env.set_seed(seed)
-        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            td = env.rollout(c["max_steps"], self.policy, break_when_any_done=False)
-        reward_key = self.layout.groups[0].key("reward")
-        return returns_from_rollout(td, reward_key)
+    groups = [g.group for g in layout.groups]
+    missing = [g for g in groups if g not in spec]
+    extra = [g for g in spec if g not in groups]
+    if missing or extra:
+        raise ValueError(
+            f"world_model mapping {dict(spec)}: the layout of {layout.task!r} has groups {groups}"
+            + (f"; no path for {missing}" if missing else "")
+            + (f"; unknown groups {extra}" if extra else "")
+            + "."
+        )
+    return {g: os.fspath(spec[g]) for g in groups}
+
+
+def _load_world_models(spec, task: str, layout):
+    """One model for all groups (a path) or ``{group: model}`` (a mapping), for :class:`BeliefFilter`.
+
+    A path is the single-group case: the checkpoint's model serves every group (what the runner always
+    did). In a mapping each path is loaded for its group and checked against that group's layout (a
+    checkpoint records the group it was trained for), so a wrong file fails here with the checkpoint
+    loader's message rather than as a shape error mid-rollout.
+    """
+    from torchrl_delay.world_model import load_world_model
+
+    paths = _world_model_paths(spec, layout)
+    if isinstance(paths, str):
+        return load_world_model(paths, task=task)
+    return {
+        group: load_world_model(path, task=task, layout=layout[group])
+        for group, path in paths.items()
+    }
 
 
 def _tuple(key) -> tuple:
@@ -152,39 +225,93 @@ def _jobs(config: dict) -> Iterable[tuple[str, DelaySetting, int]]:
                     yield method, setting, seed
 
 
+#: The per-process context cache: ``{key: _Context}``, at most one entry (a worker serves one run).
+_CONTEXTS: dict[str, _Context] = {}
+
+
+def _context(key: str, config: dict) -> _Context:
+    """The experiment's context in this process, built on the first job of a run and then reused.
+
+    *Decision*: the policy, world model and calibration are rebuilt in each worker from the config
+    (a few seconds once per worker) instead of being pickled to it with every job. The key is the
+    run's config plus a per-run token, so a long-lived worker (a Ray worker serves every task of the
+    driver's session) never reuses a context of another config or of an earlier run, whose checkpoint
+    files may have changed since.
+    """
+    ctx = _CONTEXTS.get(key)
+    if ctx is None:
+        _CONTEXTS.clear()  # one context per process: drop the previous run's models
+        ctx = _CONTEXTS[key] = _Context(config)
+    return ctx
+
+
+def _run_job(run: tuple[str, dict], job: tuple[str, DelaySetting, int]) -> dict:
+    """One job of a run, on any backend: the results row of (method, setting, seed).
+
+    ``run`` is ``(cache key, config)``; the row holds plain floats, so it pickles back small and the
+    same on every backend.
+    """
+    key, config = run
+    method, setting, seed = job
+    returns = _context(key, config).evaluate(method, setting, seed)
+    return {
+        "task": config["task"],
+        "method": method,
+        "setting": setting.name,
+        "seed": seed,
+        "mean_return": returns.mean().item(),
+        "std_return": returns.std().item() if returns.numel() > 1 else 0.0,
+        "episodes": returns.numel(),
+    }
+
+
 def run_experiment(config: dict) -> list[dict]:
-    """Run the experiment described by ``config`` (see :func:`default_config`) and write its outputs."""
+    """Run the experiment described by ``config`` (see :func:`default_config`) and write its outputs.
+
+    The jobs run on ``config["backend"]`` (see the module docstring); the rows come back in job order
+    on every backend, and scalars are logged in that order once all jobs are done.
+    """
     config = {**default_config(), **config}
     unknown = set(config["methods"]) - set(METHODS)
     if unknown:
         raise ValueError(f"unknown methods {sorted(unknown)}; choose from {METHODS}.")
+    if config["backend"] not in BACKENDS:
+        raise ValueError(f"unknown backend {config['backend']!r}; choose from {BACKENDS}.")
+    if any(m.startswith("gru") for m in config["methods"]):  # fail here, not in every worker
+        _world_model_paths(config["world_model"], task_layout(config["task"]))
     out_dir = config["out_dir"]
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, "settings.json"), "w") as f:
         json.dump(config, f, indent=2)
     logger = _logger(config, out_dir)
-    ctx = _Context(config)
     jobs = list(_jobs(config))
-    rows = []
+    numeric = {k: v for k, v in config.items() if k not in _EXECUTION_KEYS}
+    key = json.dumps(numeric, sort_keys=True, default=str) + "#" + uuid.uuid4().hex
+    ray_kwargs = {"runtime_env": config["ray_runtime_env"]} if config["ray_runtime_env"] else None
     start = time.perf_counter()
-    bar = tqdm(jobs, disable=not config["progress"], desc=config["task"])
-    for method, setting, seed in bar:
-        returns = ctx.evaluate(method, setting, seed)
-        row = {
-            "task": config["task"],
-            "method": method,
-            "setting": setting.name,
-            "seed": seed,
-            "mean_return": returns.mean().item(),
-            "std_return": returns.std().item() if returns.numel() > 1 else 0.0,
-            "episodes": returns.numel(),
-        }
-        rows.append(row)
-        bar.set_postfix_str(f"{method} {setting.name} seed {seed}: {row['mean_return']:.2f}")
-        if logger is not None:  # one scalar series per (method, setting), one point per seed
-            slug = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in setting.name)
-            logger.log_scalar(f"return/{method}/{slug}", row["mean_return"], step=seed)
+    try:
+        rows = map_jobs(
+            functools.partial(_run_job, (key, numeric)),
+            jobs,
+            config["backend"],
+            workers=config["workers"],
+            ray_address=config["ray_address"],
+            ray_init_kwargs=ray_kwargs,
+            progress=config["progress"],
+            desc=config["task"],
+            describe=lambda job, row: (
+                f"{row['method']} {row['setting']} seed {row['seed']}: {row['mean_return']:.2f}"
+            ),
+        )
+    finally:
+        _CONTEXTS.pop(key, None)  # the sequential backend's context: free its models
     elapsed = time.perf_counter() - start
+    if logger is not None:  # one scalar series per (method, setting), one point per seed
+        for row in rows:
+            slug = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in row["setting"])
+            logger.log_scalar(
+                f"return/{row['method']}/{slug}", row["mean_return"], step=row["seed"]
+            )
     _write_outputs(config, rows, out_dir, elapsed)
     return rows
 

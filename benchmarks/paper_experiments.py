@@ -1,0 +1,85 @@
+"""The paper's experiments a–c for one task, and the cross-task summary (README's headline table).
+
+python benchmarks/paper_experiments.py --task-config configs/paper/vmas_balance.yaml
+python benchmarks/paper_experiments.py --task-config configs/paper/mpe_simple_tag_v3.yaml \\
+    --experiments a_fixed_delay seeds=[0,1] episodes=16        # a quick run (overrides as key=value)
+python benchmarks/paper_experiments.py --task-config configs/paper/vmas_balance.yaml --backend ray
+python benchmarks/paper_experiments.py --summary                # results/paper/summary.md
+
+Experiments (``torchrl_delay.experiments.sweeps.EXPERIMENTS``): ``a_fixed_delay`` (fixed delay 0..12),
+``b_random_loss`` (uniform [3, 9] / [6, 12], 10 % / 30 % bursty loss at delay 6), ``c_noise`` (0 / 10 /
+20 % observation noise at delays 6 and 12). Defaults as in the paper: the task config's seeds and
+episodes (8 seeds x 50 episodes). Each experiment writes ``<out>/<task>/<experiment>/`` with the
+runner's ``results.csv``, ``settings.json`` (the exact config), ``table.md`` and a PNG, and a
+``command.txt`` with the command line that made it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import sys
+
+import torch
+import yaml
+
+from torchrl_delay.experiments.backends import BACKENDS
+from torchrl_delay.experiments.sweeps import EXPERIMENTS, experiment_config, summary_table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--task-config", help="configs/paper/<task>.yaml")
+    parser.add_argument(
+        "--experiments", nargs="+", default=sorted(EXPERIMENTS), choices=sorted(EXPERIMENTS)
+    )
+    parser.add_argument("--out", default="results/paper")
+    parser.add_argument("--summary", action="store_true", help="only write <out>/summary.md")
+    parser.add_argument("--backend", choices=BACKENDS, default=None)
+    parser.add_argument("--workers", type=int, default=None)
+    parser.add_argument("--ray-address", default=None)
+    parser.add_argument(
+        "overrides", nargs="*", help="key=value (YAML values) for the runner config"
+    )
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    if not args.summary:
+        if not args.task_config:
+            parser.error("--task-config is required (or --summary)")
+        from torchrl_delay.experiments.runner import run_experiment
+
+        with open(args.task_config) as f:
+            task_config = yaml.safe_load(f)
+        overrides = {}
+        for item in args.overrides:
+            key, sep, value = item.partition("=")
+            if not sep:
+                parser.error(f"override {item!r} is not key=value")
+            overrides[key] = yaml.safe_load(value)
+        for key in ("backend", "workers", "ray_address"):
+            if getattr(args, key) is not None:
+                overrides[key] = getattr(args, key)
+        command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
+        for name in args.experiments:
+            config = experiment_config(task_config, name, args.out, **overrides)
+            os.makedirs(config["out_dir"], exist_ok=True)
+            with open(os.path.join(config["out_dir"], "command.txt"), "w") as f:
+                f.write(command + "\n")
+            print(f"\n=== {task_config['task']}: {name} -> {config['out_dir']}")
+            run_experiment(config)
+    text = summary_table(args.out)
+    print("\n" + text)
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "summary.md"), "w") as f:
+        f.write(
+            "Recovery ratio ρ = (R − R_stale)/(R_undelayed − R_stale) from each task's "
+            "`a_fixed_delay/results.csv` (`python benchmarks/paper_experiments.py --summary`); "
+            "– where the delay's cost is within the undelayed std over seeds.\n\n" + text + "\n"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,136 @@
+"""The paper's experiments as named sweeps over the runner, and the cross-task summary table.
+
+Each experiment is a set of runner settings (and methods) applied to a task config
+(``configs/paper/<task>.yaml``: task, policy, world model, episode length, seeds, episodes):
+
+=====================  ==================================================================  ===========
+experiment             settings                                                            methods
+=====================  ==================================================================  ===========
+``a_fixed_delay``      fixed delay 0..12 (the cross-domain figure)                         all five
+``b_random_loss``      uniform [3, 9] (in distribution), [6, 12] (out of distribution);    all five
+                       fixed 6 + 10 % and 30 % Gilbert–Elliott loss, mean burst 4 steps
+``c_noise``            fixed 6 and 12 with 0 %, 10 %, 20 % observation noise               undelayed,
+                                                                                           stale, GRU
+                                                                                           alone, GRU–
+                                                                                           Kalman
+=====================  ==================================================================  ===========
+
+Outputs go to ``<out_root>/<task slug>/<experiment>/`` (the runner's CSV, JSON, Markdown, PNG).
+:func:`summary_table` reads every ``a_fixed_delay/results.csv`` below ``out_root`` and gives, per
+task, the recovery ratio ρ = (R − R_stale)/(R_undelayed − R_stale) at delays 6 and 12 for GRU–Kalman,
+the damped kinematic Kalman and GRU alone, and ρ averaged over delays 2..12 (delays whose cost is
+within the undelayed std over seeds are left out of the mean, as in the runner's table).
+
+Example:
+    >>> sorted(EXPERIMENTS)
+    ['a_fixed_delay', 'b_random_loss', 'c_noise']
+    >>> experiment_config({"task": "vmas/balance"}, "c_noise", "results/paper")["out_dir"]
+    'results/paper/vmas_balance/c_noise'
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import statistics
+from pathlib import Path
+
+__all__ = ["EXPERIMENTS", "experiment_config", "recovery_by_delay", "summary_table"]
+
+_ALL = ["undelayed", "stale", "kinematic", "gru_alone", "gru_kalman"]
+
+EXPERIMENTS: dict[str, dict] = {
+    "a_fixed_delay": {"settings": [f"fixed:{d}" for d in range(13)], "methods": _ALL},
+    "b_random_loss": {
+        "settings": ["uniform:3:9", "uniform:6:12", "fixed:6+ge:0.1:4", "fixed:6+ge:0.3:4"],
+        "methods": _ALL,
+    },
+    "c_noise": {
+        "settings": [
+            "fixed:6",
+            "fixed:6+noise:0.1",
+            "fixed:6+noise:0.2",
+            "fixed:12",
+            "fixed:12+noise:0.1",
+            "fixed:12+noise:0.2",
+        ],
+        "methods": ["undelayed", "stale", "gru_alone", "gru_kalman"],
+    },
+}
+
+
+def experiment_config(task_config: dict, experiment: str, out_root: str, **overrides) -> dict:
+    """The runner config of ``experiment`` for a task config (``overrides`` win over both)."""
+    if experiment not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {experiment!r}; choose from {sorted(EXPERIMENTS)}.")
+    slug = task_config["task"].replace("/", "_")
+    config = {**task_config, **EXPERIMENTS[experiment]}
+    config["out_dir"] = os.path.join(out_root, slug, experiment)
+    config.update(overrides)
+    return config
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def recovery_by_delay(rows: list[dict]) -> dict[str, dict[int, float]]:
+    """``{method: {delay: ρ}}`` from the rows of a fixed-delay sweep (means over seeds).
+
+    ρ is NaN where the delay's cost ``R_undelayed − R_stale`` is within the undelayed std over seeds.
+    """
+    by: dict[tuple[str, str], list[float]] = {}
+    for r in rows:
+        by.setdefault((r["method"], r["setting"]), []).append(float(r["mean_return"]))
+    und = by.get(("undelayed", "none"))
+    if not und:
+        return {}
+    r_und = statistics.fmean(und)
+    noise = statistics.stdev(und) if len(und) > 1 else 0.0
+    out: dict[str, dict[int, float]] = {}
+    for (method, setting), values in by.items():
+        if method in ("undelayed", "stale") or not setting.startswith("fixed:"):
+            continue
+        if "+" in setting:
+            continue
+        d = int(setting.split(":")[1])
+        stale = by.get(("stale", setting))
+        if not stale:
+            continue
+        r_stale, r = statistics.fmean(stale), statistics.fmean(values)
+        gap = r_und - r_stale
+        out.setdefault(method, {})[d] = (
+            (r - r_stale) / gap if abs(gap) > max(noise, 1e-9) else math.nan
+        )
+    return out
+
+
+def _fmt(x: float) -> str:
+    return "–" if x is None or math.isnan(x) else f"{x:.2f}"
+
+
+def summary_table(out_root: str) -> str:
+    """Markdown: per task, ρ at delays 6 / 12 and mean ρ over delays 2..12, for the three methods."""
+    methods = [
+        ("gru_kalman", "GRU–Kalman"),
+        ("kinematic", "naive Kalman"),
+        ("gru_alone", "GRU alone"),
+    ]
+    head = "| task | " + " | ".join(f"ρ {n} d=6 / d=12 / mean 2..12" for _, n in methods) + " |"
+    lines = [head, "|---|" + "---|" * len(methods)]
+    for path in sorted(Path(out_root).glob("*/a_fixed_delay/results.csv")):
+        rows = _rows(path)
+        rho = recovery_by_delay(rows)
+        task = rows[0]["task"] if rows else path.parts[-3]
+        cells = []
+        for m, _ in methods:
+            r = rho.get(m, {})
+            mean = [v for d, v in r.items() if 2 <= d <= 12 and not math.isnan(v)]
+            cells.append(
+                f"{_fmt(r.get(6, math.nan))} / {_fmt(r.get(12, math.nan))} / "
+                f"{_fmt(statistics.fmean(mean) if mean else math.nan)}"
+            )
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
