@@ -277,3 +277,56 @@ def test_world_model_per_group_mapping(sequential_rows, tmp_path):
     for bad, match in [({"adversary": WORLD_MODEL}, "no path for \\['agents'\\]"), (3, "path or")]:
         with pytest.raises((ValueError, TypeError), match=match):
             run_experiment({**TINY, "world_model": bad, "out_dir": str(tmp_path / "bad")})
+
+
+def test_paper_sweep_summary_recovery_ratios(tmp_path):
+    from torchrl_delay.experiments.sweeps import experiment_config, recovery_by_delay, summary_table
+
+    rows = []
+    for seed, und in ((0, 10.0), (1, 10.2)):
+        rows.append(
+            {
+                "task": "t/x",
+                "method": "undelayed",
+                "setting": "none",
+                "seed": seed,
+                "mean_return": und,
+            }
+        )
+        for d, stale, gru in ((1, 10.1, 10.1), (6, 4.0, 9.0), (12, 0.0, 5.0)):
+            rows.append(
+                {
+                    "task": "t/x",
+                    "method": "stale",
+                    "setting": f"fixed:{d}",
+                    "seed": seed,
+                    "mean_return": stale,
+                }
+            )
+            rows.append(
+                {
+                    "task": "t/x",
+                    "method": "gru_kalman",
+                    "setting": f"fixed:{d}",
+                    "seed": seed,
+                    "mean_return": gru,
+                }
+            )
+    rho = recovery_by_delay([{**r, "mean_return": str(r["mean_return"])} for r in rows])
+    assert rho["gru_kalman"][6] == pytest.approx((9.0 - 4.0) / (10.1 - 4.0))
+    assert rho["gru_kalman"][12] == pytest.approx(5.0 / 10.1)
+    assert math.isnan(rho["gru_kalman"][1])  # the delay costs less than the undelayed seed std
+    folder = tmp_path / "t_x" / "a_fixed_delay"
+    folder.mkdir(parents=True)
+    with open(folder / "results.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    table = summary_table(str(tmp_path))
+    mean = (rho["gru_kalman"][6] + rho["gru_kalman"][12]) / 2
+    assert (
+        f"| t/x | {rho['gru_kalman'][6]:.2f} / {rho['gru_kalman'][12]:.2f} / {mean:.2f} |" in table
+    )
+    config = experiment_config({"task": "t/x", "seeds": [0]}, "c_noise", "out", seeds=[3])
+    assert config["seeds"] == [3] and "kinematic" not in config["methods"]
+    assert config["out_dir"] == "out/t_x/c_noise"
