@@ -39,8 +39,10 @@ Outputs (per group, beside the observation; all registered in the specs)
   an arrival are zeros. Every packet arrives within ``max_delay`` steps of its stamp, so
   the window holds every possible arrival, several per stream included, and a filter can walk it in
   stamp order (oldest slot first) with at most ``M`` sequential steps. *Decision*: this dense window
-  instead of a compacted list of arrivals, because it costs one permutation of the ring per step
-  (compaction cost ~3x more at 1024 envs) and it is the order the belief filter consumes.
+  instead of a compacted list of arrivals, because it is the order the belief filter consumes and
+  its shape is fixed (specs, replay buffers). It is built as a zero fill plus a copy of only the
+  blocks that arrived (equal block sizes; otherwise the rolled ring times the mask), so its cost is
+  one write of the window, not a roll and a multiply over it.
 * ``step``: the episode step ``t`` of each env, ``[..., 1]`` at the group level.
 
 Implementation
@@ -445,11 +447,21 @@ class DelayChannel(SeededTransform):
             return None
         # 5. packet values (absolute frame); slots without an arrival are zeroed, never left holding
         #    data that was not delivered.
-        value = _window(st.hist_abs, slot)  # [M, N, A, C]
         sizes = g.block_sizes
-        if len(set(sizes)) == 1:  # equal block sizes: broadcast the block mask, no expansion
-            value.view(L, n, a, k, sizes[0]).mul_(wmask.unsqueeze(-1))
+        if len(set(sizes)) == 1:
+            # Equal block sizes: a zero window and a copy of only the arrived blocks (a few per stream
+            # out of M), gathered from the ring by linear index. *Decision*: the dense alternative
+            # (roll the ring, multiply by the mask) reads and writes the whole M x C window twice;
+            # this writes it once (the zero fill) and moves only what arrived.
+            d = sizes[0]
+            nak = n * a * k
+            w = wmask.view(-1).nonzero().squeeze(-1)  # arrivals, as window (slot, stream, block)
+            pos = torch.div(w, nak, rounding_mode="floor")
+            ring = w + ((pos + (slot + 1)) % L - pos) * nak  # the same block in the ring
+            value = st.hist_abs.new_zeros(L, n, a, k * d)
+            value.view(-1, d).index_copy_(0, w, st.hist_abs.view(-1, d).index_select(0, ring))
         else:
+            value = _window(st.hist_abs, slot)  # [M, N, A, C]
             value.mul_(wmask.index_select(-1, comm_block))
         # Time-major results are exposed as [N, A, M, ...] views (no copy on the step path).
         return tuple(x.permute(1, 2, 0, 3) for x in (value, stamp, age, wmask))

@@ -43,6 +43,13 @@ class TransitionModel(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError
 
+    def prepare(self) -> None:
+        """Called by the filter before the model steps of one control step (and :meth:`release`
+        after): a model may validate per-call caches here once instead of at every step."""
+
+    def release(self) -> None:
+        """End of the model steps of one control step (see :meth:`prepare`)."""
+
     def jacobian_diag(
         self, x: torch.Tensor, h: torch.Tensor, block: torch.Tensor
     ) -> torch.Tensor | None:

@@ -26,13 +26,19 @@ open-loop *rollout* from it, which never overwrites the verified state. Each con
    (``K = P / (P + R)``, elementwise, no matrix inverse). Regime A (a timely packet) is one update;
    regime B (several packets in one step) is several, in timestamp order.
 
-Re-computation is batched: all streams walk the window from the oldest new packet of the batch, but a
-stream's entries only change from its own oldest new packet on, so the others keep their cached values
-bit for bit. The sequential model steps per control step are at most ``M``, never a function of the
-number of streams or packets. With overtaking packets (``fifo=False`` in the channel) a packet older
-than the verified stamp is inserted at its stamp and the trajectory is re-filtered from there: late
-packets are used, not dropped (they are always within the window, since no packet arrives more than
-``max_delay`` steps after its stamp).
+Re-computation is batched over streams and walks each stream only where it changes: a stream is
+re-filtered from its own oldest new packet on (or, with nothing new, only at the current stamp: the
+cached roll-out is extended by one model step, not re-rolled), and at every window position the
+model runs once on the streams that need it (gathered when they are not all of them). A packet's
+stamp never held a packet before, so the entry stored there is exactly the prediction from the entry
+before it: the oldest new packet costs a Kalman update, no model step. With a fixed delay ``d`` a
+stream costs ``d`` model steps per control step (the roll-out from the verified state to now), with
+nothing received one; the other streams keep their cached values bit for bit. The sequential model
+steps per control step are at most ``M``, never a function of the number of streams or packets; the
+counts are in :meth:`BeliefFilter.statistics`. With overtaking packets (``fifo=False`` in the
+channel) a packet older than the verified stamp is inserted at its stamp and the trajectory is
+re-filtered from there: late packets are used, not dropped (they are always within the window, since
+no packet arrives more than ``max_delay`` steps after its stamp).
 
 Noise: ``Q`` per block and feature comes from the world model's one-step error (or ``process_noise=``);
 ``R = c · Q`` with ``c = measurement_ratio = 0.4`` (the authors' reference code uses ``Q = 0.05``,
@@ -145,6 +151,10 @@ class _FilterState:
         self.ring = 0  # slot of the current stamp
         self.shape = (n, a, k)
         self.skipped = 0  # packets with NaN/inf values
+        self.model_steps = 0  # stream-steps of the transition model (the GRU's work)
+        self.stream_steps = 0  # stream-control-steps filtered
+        # Per-stream constants, built once (see BeliefFilter._constants).
+        self.const: dict[str, torch.Tensor | None] = {}
 
 
 class BeliefFilter(Transform):
@@ -231,6 +241,8 @@ class BeliefFilter(Transform):
                 raise ValueError("process noise must be >= 0.")
             self._Q[g.group] = q
         self._state: dict = {}
+        #: When a list, every model call appends its batch size (the benchmark's compute floor).
+        self.trace_model_batches: list[int] | None = None
 
     # ------------------------------------------------------------------ specs
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -288,26 +300,6 @@ class BeliefFilter(Transform):
     def _block_ids(self, n, a, k, device):
         return torch.arange(k, device=device).repeat(n * a)
 
-    def _kalman(self, x, P, z, has_z, R, period):
-        """Elementwise Kalman update with H = I where ``has_z``; the standalone mode resets to ``z``.
-
-        For circular features (``period > 0``) the innovation is wrapped, so the state stays continuous
-        (unwrapped) across the jump of the observed angle.
-        """
-        upd = has_z.unsqueeze(-1)
-        innovation = z - x
-        if period is not None:
-            safe = torch.where(period > 0, period, torch.ones_like(period))
-            wrapped = torch.remainder(innovation + safe / 2, safe) - safe / 2
-            innovation = torch.where(period > 0, wrapped, innovation)
-        if self.mode == "standalone":
-            return torch.where(upd, x + innovation, x), torch.where(upd, R, P)
-        denom = P + R
-        gain = torch.where(
-            denom > 0, P / denom.clamp_min(torch.finfo(P.dtype).tiny), torch.ones_like(P)
-        )
-        return torch.where(upd, x + gain * innovation, x), torch.where(upd, (1 - gain) * P, P)
-
     # ------------------------------------------------------------------ reset
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
@@ -356,51 +348,222 @@ class BeliefFilter(Transform):
             self._write(g, st, next_tensordict, n, a)
         return next_tensordict
 
-    @torch.no_grad()
-    def _advance(self, g: GroupLayout, st: _FilterState, td: TensorDictBase) -> None:
-        z, zmask, t, (n, a, m) = self._read(g, td)
-        dev, r = z.device, m + 1
-        q, R = self._noise(g, dev, z.dtype, n, a)
-        cap = self.covariance_cap * q
-        blocks = self._block_ids(n, a, st.shape[2], dev)
-        model = self.model_of(g)
+    def _constants(self, g: GroupLayout, st: _FilterState, device, dtype) -> dict:
+        """Per-stream ``[S, D]`` constants of the recursion, built once per state allocation."""
+        if st.const:
+            return st.const
+        n, a, k = st.shape
+        m = st.x.shape[0] - 1
+        q, R = self._noise(g, device, dtype, n, a)
         streams = self._streams[g.group]
         period = None
         if streams.circular:
-            period = streams.period.to(dev, z.dtype).expand(n * a, -1, -1).reshape(-1, streams.d)
-        # skip packets that carry NaN/inf: they never reach the state
-        finite = torch.isfinite(z).all(-1)
-        bad = zmask & ~finite
-        st.skipped += int(bad.sum())
-        zmask = zmask & finite
+            period = streams.period.to(device, dtype).expand(n * a, -1, -1).reshape(-1, streams.d)
+        # gain = (P + e) / (P + e + R) with e = 1 where R = 0: exactly P / (P + R) where R > 0, and
+        # exactly 1 where R = 0 (the padding, a zero Q): the old where/clamp, without the branches.
+        safe = None if period is None else torch.where(period > 0, period, 1.0)
+        st.const = {
+            "q": q,
+            "R": R,
+            "cap": self.covariance_cap * q,
+            "e": (R == 0).to(dtype),
+            "period": period,
+            "circ": None if period is None else period > 0,
+            "safe": safe,
+            "half": None if period is None else safe / 2,
+            "blocks": self._block_ids(n, a, k, device),
+            # per-block rows (streams are (env, agent, block) in that order), gathered by block id
+            # for the compacted walk: [K, 2D] (q, cap) and [K, 5D] (R, e, safe, half, circ)
+            "walk_table": torch.cat([q[:k], self.covariance_cap * q[:k]], 1),
+            "upd_table": torch.cat(
+                [
+                    R[:k],
+                    (R[:k] == 0).to(dtype),
+                    *(
+                        (
+                            torch.ones_like(R[:k]),
+                            torch.full_like(R[:k], 0.5),
+                            torch.zeros_like(R[:k]),
+                        )
+                        if period is None
+                        else (safe[:k], safe[:k] / 2, (period[:k] > 0).to(dtype))
+                    ),
+                ],
+                1,
+            ),
+            "pos": torch.arange(m, device=device),
+            "pos1": torch.arange(1, m + 1, dtype=torch.uint8, device=device).view(m, 1),
+            "rpos": torch.arange(m, 0, -1, dtype=torch.uint8, device=device).view(m, 1),
+            # ring slots of the window positions, for each ring pointer p
+            "slot_index": (
+                torch.arange(m + 1, device=device).view(-1, 1)
+                - (m - 1)
+                + torch.arange(m, device=device)
+            )
+            % (m + 1),
+        }
+        return st.const
+
+    def _update(self, x, P, z, c, sel):
+        """Kalman update (H = I, elementwise) of the streams ``sel`` that hold a packet; standalone
+        mode resets to it. Circular features wrap the innovation (continuous, unwrapped state)."""
+
+        if sel is None:
+
+            def pick(name):
+                return c[name]
+        else:  # the per-block constants of the selected streams: one gather of a [K, 5D] table
+            d = x.shape[-1]
+            parts = dict(
+                zip(
+                    ("R", "e", "safe", "half", "circ"),
+                    c["upd_table"].index_select(0, c["blocks"].index_select(0, sel)).split(d, 1),
+                )
+            )
+            if c["period"] is not None:
+                parts["circ"] = parts["circ"] > 0
+
+            def pick(name):
+                return parts[name]
+
+        innovation = z - x
+        if c["period"] is not None:
+            safe, half = pick("safe"), pick("half")
+            wrapped = torch.remainder(innovation + half, safe) - half
+            circ = pick("circ")
+            innovation = torch.where(circ, wrapped, innovation)
+        if self.mode == "standalone":
+            return x + innovation, pick("R").expand_as(P).clone()
+        pe = P + pick("e")
+        gain = pe / (pe + pick("R"))
+        # the same operation order as the textbook form (bit-compatible with the reference)
+        return x + gain * innovation, (1 - gain) * P
+
+    @torch.no_grad()
+    def _advance(self, g: GroupLayout, st: _FilterState, td: TensorDictBase) -> None:
+        """One control step of every stream (see the module docstring for the recursion).
+
+        Fast path (same results as walking every stream over the whole re-filtered range):
+
+        * *cached predictions*: a packet's stamp never held a packet before (one packet per stamp and
+          stream), so the entry stored there is exactly the prediction from the entry before it; the
+          oldest new packet of a stream costs a Kalman update only, no model step. With a fixed delay
+          ``d`` this makes ``d`` model steps per control step (the roll-out to now), not ``d + 1``;
+        * *per-stream walk*: stream ``s`` is walked only from its own oldest new packet (or only at the
+          current stamp when nothing new arrived: the cached roll-out is extended by one step). At each
+          window position the model runs on the streams that need it, gathered when they are not all
+          (``index_select`` / ``index_copy_``), so the model's work is the sum over streams, not the
+          batch's worst stream times the number of streams;
+        * positions with no packet among the walked streams skip the update maths; the small per-
+          position counts come to the host in one transfer per control step.
+        """
+        z, zmask, t, (_, a, m) = self._read(g, td)
+        dev, r = z.device, m + 1
+        c = self._constants(g, st, dev, z.dtype)
+        s_all = zmask.shape[1]
+        model = self.model_of(g)
         # the ring advances to the current stamp; window position i <-> ring slot (p - (m-1) + i) % r
         st.ring = p = (st.ring + 1) % r
-        slots = (p - (m - 1) + torch.arange(m, device=dev)) % r
+        slots = [(p - (m - 1) + i) % r for i in range(m)]
         st.zmask[p] = False  # the slot recycled for stamp t holds nothing yet
-        # store this step's packets at their stamps
-        st.z[slots] = torch.where(zmask.unsqueeze(-1), z, st.z[slots])
-        st.zmask[slots] |= zmask
-        new_stamp = t.view(1, n) - (m - 1) + torch.arange(m, device=dev).view(m, 1)  # [M, N]
-        stamp_s = new_stamp.repeat_interleave(a * st.shape[2], dim=1)  # [M, S]
-        newest = torch.where(zmask, stamp_s, -1).amax(0)
-        st.newest = torch.maximum(st.newest, newest)
-        # the oldest position to re-filter, per stream (m: nothing new) and for the batch
-        any_new = zmask.any(1)
-        first = int(any_new.nonzero()[0]) if bool(any_new.any()) else m - 1
-        own_first = torch.where(zmask.any(0), zmask.to(torch.uint8).argmax(0), m)  # [S]
-        for i in range(min(first, m - 1), m):
-            slot, prev = int(slots[i]), int((slots[i] - 1) % r)
-            active = (stamp_s[i] > 0) & ((own_first <= i) | (i == m - 1))
-            x_prev, P_prev, h_prev = st.x[prev], st.P[prev], st.h[prev]
-            x_pred, h_pred = model.step(x_prev, h_prev, blocks)
-            jac = model.jacobian_diag(x_prev, h_prev, blocks)
-            P_pred = P_prev + q if jac is None else jac * jac * P_prev + q
-            P_pred = torch.minimum(P_pred, cap)
-            x_new, P_new = self._kalman(x_pred, P_pred, st.z[slot], st.zmask[slot], R, period)
-            act = active.unsqueeze(-1)
-            st.x[slot] = torch.where(act, x_new, st.x[slot])
-            st.P[slot] = torch.where(act, P_new, st.P[slot])
-            st.h[slot] = torch.where(act, h_pred, st.h[slot])
+        # Store this step's packets at their stamps. Sparse: a few packets per stream arrive out of
+        # the M window slots, so only those are checked and moved (window -> ring index).
+        d = z.shape[-1]
+        arrived = zmask.reshape(-1).nonzero().squeeze(-1)  # window coordinates i * S + s
+        zs = z.reshape(-1, d).index_select(0, arrived)
+        # skip packets that carry NaN/inf: they never reach the state (one reduction: a NaN/inf
+        # feature makes the sum non-finite; so would finite features summing past ~3e38)
+        ok = torch.isfinite(zs.sum(-1))
+        n_bad = int(arrived.numel() - ok.sum())
+        if n_bad:
+            st.skipped += n_bad
+            zmask = zmask.clone(memory_format=torch.contiguous_format)
+            zmask.view(-1).index_fill_(0, arrived[~ok], False)
+            arrived, zs = arrived[ok], zs[ok]
+        i_win = torch.div(arrived, s_all, rounding_mode="floor")
+        ring = arrived + (c["slot_index"][p].index_select(0, i_win) - i_win) * s_all
+        st.z.view(-1, d).index_copy_(0, ring, zs)
+        st.zmask.view(-1).index_fill_(0, ring, True)
+        pos = c["pos"].view(m, 1)  # window positions
+        ks = a * st.shape[2]
+        t_s = t.repeat_interleave(ks)  # [S] episode step of each stream
+        # newest and oldest new packet per stream, as uint8 maxima over the window (a reduction over
+        # the leading dim vectorises; argmax over it is ~10x slower at 6k streams)
+        z8 = zmask.view(torch.uint8)
+        last = (z8 * c["pos1"]).amax(0)  # 1-based position of the newest packet, 0: none
+        st.newest = torch.maximum(st.newest, torch.where(last > 0, t_s - m + last, -1))
+        # per stream: own oldest new packet (m: none), first position with a stamp > 0, walk start
+        own_first = m - (z8 * c["rpos"]).amax(0).long()
+        lo_s = (m - t_s).clamp_min(0)
+        start = torch.maximum(own_first.clamp_max(m - 1), lo_s)  # [S]
+        # the start holds a packet of an older stamp: its prediction is stored (the current stamp's
+        # entry is new: always predicted)
+        cached = (start == own_first) & (start < m - 1)
+        active = pos >= start.view(1, -1)  # [M, S]
+        run = active & ~(cached.view(1, -1) & (pos == start.view(1, -1)))
+        has_z = active & st.zmask.index_select(0, c["slot_index"][p])
+        counts = torch.stack([active.sum(1), run.sum(1), has_z.sum(1)]).tolist()  # one host sync
+        st.stream_steps += s_all
+        trace = self.trace_model_batches
+        # the identity Jacobian (the default) needs no call
+        has_jac = type(model).jacobian_diag is not TransitionModel.jacobian_diag
+        model.prepare()
+        try:
+            self._walk(st, model, c, counts, slots, run, has_z, has_jac, trace)
+        finally:
+            model.release()
+
+    def _walk(self, st, model, c, counts, slots, run, has_z, has_jac, trace) -> None:
+        """Re-filter the window positions (see :meth:`_advance`)."""
+        r, s_all = st.x.shape[0], st.x.shape[1]
+        q, cap, blocks = c["q"], c["cap"], c["blocks"]
+        for i in range(len(slots)):
+            n_act, n_run, n_z = counts[0][i], counts[1][i], counts[2][i]
+            if n_act == 0:
+                continue
+            slot, prev = slots[i], (slots[i] - 1) % r
+            if n_run:
+                st.model_steps += n_run
+                if trace is not None:
+                    trace.append(n_run)
+                if n_run == s_all:  # every stream: no gather
+                    x_prev, h_prev, P_prev = st.x[prev], st.h[prev], st.P[prev]
+                    x_pred, h_pred = model.step(x_prev, h_prev, blocks)
+                    jac = model.jacobian_diag(x_prev, h_prev, blocks) if has_jac else None
+                    st.x[slot] = x_pred
+                    st.h[slot] = h_pred
+                    P_new = P_prev + q if jac is None else jac * jac * P_prev + q
+                    torch.minimum(P_new, cap, out=st.P[slot])
+                else:
+                    idx = run[i].nonzero().squeeze(-1)
+                    x_prev = st.x[prev].index_select(0, idx)
+                    h_prev = st.h[prev].index_select(0, idx)
+                    b = blocks.index_select(0, idx)
+                    x_pred, h_pred = model.step(x_prev, h_prev, b)
+                    jac = model.jacobian_diag(x_prev, h_prev, b) if has_jac else None
+                    P_prev = st.P[prev].index_select(0, idx)
+                    q_b, cap_b = c["walk_table"].index_select(0, b).split(P_prev.shape[-1], 1)
+                    P_new = P_prev + q_b if jac is None else jac * jac * P_prev + q_b
+                    P_new = torch.minimum(P_new, cap_b)
+                    st.x[slot].index_copy_(0, idx, x_pred)
+                    st.h[slot].index_copy_(0, idx, h_pred)
+                    st.P[slot].index_copy_(0, idx, P_new)
+            if n_z:  # Kalman update (in place) of the walked streams holding a packet here
+                if n_z == s_all:
+                    x_new, P_new = self._update(st.x[slot], st.P[slot], st.z[slot], c, None)
+                    st.x[slot] = x_new
+                    st.P[slot] = P_new
+                else:
+                    idx = has_z[i].nonzero().squeeze(-1)
+                    x_new, P_new = self._update(
+                        st.x[slot].index_select(0, idx),
+                        st.P[slot].index_select(0, idx),
+                        st.z[slot].index_select(0, idx),
+                        c,
+                        idx,
+                    )
+                    st.x[slot].index_copy_(0, idx, x_new)
+                    st.P[slot].index_copy_(0, idx, P_new)
 
     # ------------------------------------------------------------------ outputs
     def _write(self, g: GroupLayout, st: _FilterState, td: TensorDictBase, n: int, a: int) -> None:
@@ -435,8 +598,17 @@ class BeliefFilter(Transform):
     forward = _call
 
     def statistics(self) -> dict[str, dict[str, int]]:
-        """Packets skipped per group because they held NaN or inf."""
-        return {str(g): {"skipped_non_finite": st.skipped} for g, st in self._state.items()}
+        """Per group: packets skipped because they held NaN or inf, the transition model's work
+        (``model_steps``: stream-steps it ran) and ``stream_steps`` (streams x control steps), so
+        ``model_steps / stream_steps`` is the average model steps per stream per control step."""
+        return {
+            str(g): {
+                "skipped_non_finite": st.skipped,
+                "model_steps": st.model_steps,
+                "stream_steps": st.stream_steps,
+            }
+            for g, st in self._state.items()
+        }
 
     def __repr__(self) -> str:
         models = {k: type(m).__name__ for k, m in self._models.items()}

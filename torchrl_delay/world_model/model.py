@@ -175,13 +175,118 @@ class GRUWorldModel(TransitionModel):
     def step(
         self, x: torch.Tensor, h: torch.Tensor, block: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """One step for ``S`` streams: ``x`` ``[S, D]``, ``h`` ``[S, L*H]``, ``block`` ``[S]``."""
+        """One step for ``S`` streams: ``x`` ``[S, D]``, ``h`` ``[S, L*H]``, ``block`` ``[S]``.
+
+        Without autograd (the filter's case) this runs :meth:`_step_fast`, a hand-written GRU step on
+        the same weights; with autograd it runs ``nn.GRU`` (training and gradient checks).
+        """
+        if not torch.is_grad_enabled() and x.dim() == 2:
+            return self._step_fast(x, h, block)
         s = x.shape[0]
         block = block.long()
         h0 = h.reshape(s, self.num_layers, self.hidden_size).transpose(0, 1).contiguous()
         out, hn = self.gru(self._inputs(x, block).unsqueeze(1), h0)
         dn = self.head(out.squeeze(1))
         return x + self._delta(dn, block), hn.transpose(0, 1).reshape(s, self.hidden_dim)
+
+    # ------------------------------------------------------------------ inference fast path
+    def prepare(self) -> None:
+        """Validate the fast path's weight tables once for the steps of one control step."""
+        self.__dict__["_fast_prepared"] = self._fast_tables()
+
+    def release(self) -> None:
+        self.__dict__["_fast_prepared"] = None
+
+    def _fast_tables(self) -> dict:
+        """Inference copies of the weights laid out for :meth:`_step_fast`, rebuilt when any parameter
+        or buffer changes (tracked by tensor version counters, so training or ``load_state_dict`` in
+        place invalidate it)."""
+        ln, lin = self.head[0], self.head[1]
+        tensors = (
+            *self.gru._flat_weights,  # nn.GRU keeps this list current when a weight is re-assigned
+            ln.weight,
+            ln.bias,
+            lin.weight,
+            lin.bias,
+            self.valid,
+            self.x_mean,
+            self.x_std,
+            self.delta_mean,
+            self.delta_std,
+        )
+        key = tuple((t.data_ptr(), 0 if t.is_inference() else t._version) for t in tensors)
+        cache = self.__dict__.get("_fast_cache")
+        if cache is not None and cache["key"] == key:
+            return cache
+        L = self.num_layers
+        with torch.inference_mode(False), torch.no_grad():
+            g = self.gru
+            w0 = g.weight_ih_l0  # [3H, D + K]: features, then the block one-hot
+            valid = self.valid.to(w0.dtype)
+            scale = valid / self.x_std  # (x - mu) / sigma on valid features, 0 on padding
+            shift = -self.x_mean * scale
+            onehot = torch.eye(self.k, dtype=w0.dtype, device=w0.device)
+            table = torch.cat(
+                [scale, shift, self.delta_std * valid, self.delta_mean * valid, onehot], -1
+            ).contiguous()  # [K, 4D + K]: one gather per step gives every per-block constant
+            whh = torch.stack([getattr(g, f"weight_hh_l{i}").t() for i in range(L)]).contiguous()
+            bhh = torch.stack([getattr(g, f"bias_hh_l{i}") for i in range(L)]).unsqueeze(1)
+            if L == 1:  # one addmm, no batch dim
+                whh, bhh = whh[0], bhh[0, 0]
+            wih = [w0.t().contiguous()] + [
+                getattr(g, f"weight_ih_l{i}").t().contiguous() for i in range(1, L)
+            ]
+            bih = [getattr(g, f"bias_ih_l{i}").detach() for i in range(L)]
+            cache = {
+                "key": key,
+                "table": table,
+                "whh": whh,  # [L, H, 3H]
+                "bhh": bhh.contiguous(),  # [L, 1, 3H]
+                "wih": wih,
+                "bih": bih,
+                "ln": (ln.weight.detach(), ln.bias.detach(), ln.eps),
+                "head": (lin.weight.t().contiguous(), lin.bias.detach()),
+            }
+        self.__dict__["_fast_cache"] = cache
+        return cache
+
+    def _step_fast(
+        self, x: torch.Tensor, h: torch.Tensor, block: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The GRU step of :meth:`step`, written out for small batches (no autograd).
+
+        *Decision*: ``nn.GRU`` on a length-1 sequence costs ~170 µs per call at batch 1 on a CPU core
+        (oneDNN set-up dominates). Here one gather of a small ``[K, 4D + K]`` table gives every
+        per-block constant (normalisation, increment statistics, the one-hot; a per-block bias of
+        ``3H`` would be cheaper in ops but moves ``3H`` floats per stream), the recurrent products of
+        all layers are one ``baddbmm`` (they only need the previous hidden state), and the gates are
+        fused in place (``sigmoid_``, ``addcmul``, ``tanh_``, ``lerp``). Same maths as ``nn.GRU``
+        (gate order r, z, n; ``h' = n + z (h - n)``), equal up to float rounding.
+        """
+        c = self.__dict__.get("_fast_prepared") or self._fast_tables()
+        s, D, H, L = x.shape[0], self.d, self.hidden_size, self.num_layers
+        tab = c["table"].index_select(0, block)
+        scale, shift, dstd, dmean, onehot = tab.split((D, D, D, D, self.k), 1)
+        if L == 1:
+            hs = (h,)
+            gh = (torch.addmm(c["bhh"], h, c["whh"]),)
+        else:
+            hs = h.view(s, L, H).unbind(1)
+            gh = torch.baddbmm(c["bhh"], h.view(s, L, H).transpose(0, 1), c["whh"]).unbind(0)
+        inp = torch.cat([torch.addcmul(shift, x, scale), onehot], 1)  # [norm(x), onehot(k)]
+        outs = []
+        for layer in range(L):
+            gi = torch.addmm(c["bih"][layer], inp, c["wih"][layer])
+            i_rz, i_n = gi.split((2 * H, H), 1)
+            h_rz, h_n = gh[layer].split((2 * H, H), 1)
+            r, z = i_rz.add_(h_rz).sigmoid_().split((H, H), 1)
+            inp = torch.lerp(torch.addcmul(i_n, r, h_n).tanh_(), hs[layer], z)
+            outs.append(inp)
+        w_ln, b_ln, eps = c["ln"]
+        w_head, b_head = c["head"]
+        dn = torch.addmm(b_head, F.layer_norm(inp, (H,), w_ln, b_ln, eps), w_head)
+        x_next = torch.addcmul(dmean, dn, dstd).add_(x)
+        return x_next, (outs[0] if L == 1 else torch.cat(outs, 1))
 
     def jacobian_diag(self, x, h, block):
         return None  # identity: the paper does not differentiate the GRU
