@@ -10,8 +10,11 @@ For each ``<name>.json`` + ``<name>.pt`` the policy is loaded with
 (``ExplorationType.DETERMINISTIC``) for ``--episodes`` episodes (one per env of a batched env, first
 episode of each, the training ``max_steps``), on seeds disjoint from training and model selection.
 The random policy (uniform actions from the spec) and, for VMAS tasks, the zero action ("stand
-still") and the scenario's built-in heuristic (where it has one; buzz_wire has none) are evaluated
-on the same seeds and episode length. Returns are summed over the episode and averaged over agents (:func:`~torchrl_delay.experiments.evaluate.episode_returns`).
+still") and the scenario's built-in heuristic (where it has one; buzz_wire has none), and for MPE
+tasks the no-op action (index 0, "stay") are evaluated on the same seeds and episode length. MPE rows
+(QMIX policies and baselines) also give the return in pymarl/RDC's scale (the team reward is the *sum*
+over the controlled agents, ``n_agents`` times our mean) beside RDC's undelayed QMIX numbers
+(Spread -33.1, Tag 213.4; Tag is not comparable: RDC's prey is a pretrained policy, ours scripted). Returns are summed over the episode and averaged over agents (:func:`~torchrl_delay.experiments.evaluate.episode_returns`).
 """
 
 from __future__ import annotations
@@ -25,6 +28,45 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 
 from torchrl_delay.policies import VmasHeuristicPolicy, evaluate_policy, load_policy, read_meta
+
+
+class NoOpAction(TensorDictModuleBase):
+    """The MPE "stay" baseline: discrete action 0 (no movement) for every agent of every group.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({"agent": {"observation": torch.zeros(2, 3, 18)}}, [2])
+        >>> NoOpAction(["agent"])(td)["agent", "action"]
+        tensor([[0, 0, 0],
+                [0, 0, 0]])
+    """
+
+    def __init__(self, groups) -> None:
+        super().__init__()
+        self.groups = list(groups)
+        self.in_keys = [(g, "observation") for g in self.groups]
+        self.out_keys = [(g, "action") for g in self.groups]
+
+    def forward(self, td):
+        for obs_key, act_key in zip(self.in_keys, self.out_keys):
+            obs = td.get(obs_key)
+            td.set(act_key, torch.zeros(obs.shape[:-1], dtype=torch.long, device=obs.device))
+        return td
+
+
+#: RDC's undelayed QMIX returns (pymarl scale: sum over agents), ../shared/references.md.
+RDC_QMIX_UNDELAYED = {"mpe/simple_spread_v3": -33.1, "mpe/simple_tag_v3": 213.4}
+
+
+def _rdc_note(task: str, mean: float, dims: dict) -> str:
+    """``"RDC scale x"`` for MPE tasks: our mean-over-agents return times the controlled agents."""
+    if not task.startswith("mpe/"):
+        return ""
+    n = sum(d["n_agents"] for d in dims.values())
+    ref = RDC_QMIX_UNDELAYED.get(task)
+    out = f"RDC scale (sum over {n} agents) {mean * n:.1f}"
+    return out + (f", RDC QMIX d=0: {ref}" if ref is not None else "")
 
 
 class ZeroAction(TensorDictModuleBase):
@@ -75,15 +117,22 @@ def evaluate_dir(directory, episodes: int, seed: int) -> list[dict]:
             f"{meta.get('eval_return_mean', float('nan')):.2f} ± "
             f"{meta.get('eval_return_std', float('nan')):.2f} ({meta.get('eval_episodes', '?')} ep)"
         )
-        rows.append(_row(task, js.stem, rets, max_steps, note))
+        dims = meta.get("dims", {})
+        rdc = _rdc_note(task, float(rets.mean()), dims)
+        rows.append(_row(task, js.stem, rets, max_steps, f"{note}; {rdc}" if rdc else note))
         print(f"evaluated {js.stem} in {time.perf_counter() - t0:.1f}s", flush=True)
         key = (task, max_steps, tuple(sorted(env_kwargs.items())))
         if key in baselines_done:
             continue
         baselines_done.add(key)
+        rets = evaluate_policy(None, task, episodes, seed, env_kwargs)
         rows.append(
-            _row(task, "random", evaluate_policy(None, task, episodes, seed, env_kwargs), max_steps)
+            _row(task, "random", rets, max_steps, _rdc_note(task, float(rets.mean()), dims))
         )
+        if task.startswith("mpe/") and dims:  # discrete actions: 0 is "stay"
+            rets = evaluate_policy(NoOpAction(dims), task, episodes, seed, env_kwargs)
+            note = _rdc_note(task, float(rets.mean()), dims)
+            rows.append(_row(task, "no-op action (stay)", rets, max_steps, note))
         for group, dims in meta.get("dims", {}).items():
             if task.startswith("vmas/"):  # continuous actions
                 zero = ZeroAction(dims["action_dim"], group)

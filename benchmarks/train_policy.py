@@ -5,6 +5,11 @@ Usage::
     python benchmarks/train_policy.py --config configs/mappo_vmas_balance.yaml --out results/policies/
     python benchmarks/train_policy.py --config configs/mappo_vmas_balance.yaml --out results/policies/ \\
         --resume results/policies/mappo_vmas_balance_train_state.pt --total-frames 900000
+    python benchmarks/train_policy.py --config configs/qmix_mpe_simple_spread_v3.yaml --out results/policies/
+
+The config's ``algorithm`` picks the trainer: ``mappo``
+(:func:`~torchrl_delay.policies.mappo.train_mappo`) or ``qmix``
+(:func:`~torchrl_delay.policies.qmix.train_qmix`).
 
 Writes ``<name>.pt`` + ``<name>.json`` (the best deterministic policy, re-evaluated on held-out seeds),
 ``<name>_curve.csv``/``.png``, ``<name>_logs/`` (torchrl CSVLogger) and ``<name>_train_state.pt``
@@ -19,12 +24,14 @@ import json
 import torch
 import yaml
 
-ALGORITHMS = ("mappo",)
+ALGORITHMS = ("mappo", "qmix")
 
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--config", required=True, help="YAML config (configs/mappo_*.yaml)")
+    parser.add_argument(
+        "--config", required=True, help="YAML config (configs/mappo_*.yaml, configs/qmix_*.yaml)"
+    )
     parser.add_argument("--out", default="results/policies/", help="output folder")
     parser.add_argument("--resume", default=None, help="a <name>_train_state.pt to continue from")
     parser.add_argument("--total-frames", type=int, default=None, help="override total_frames")
@@ -43,9 +50,12 @@ def main(argv=None) -> dict:
         raise SystemExit(f"Unknown algorithm {algorithm!r}; this script trains {ALGORITHMS}.")
     torch.set_num_threads(int(config.get("num_threads", 1)))
 
-    from torchrl_delay.policies.mappo import train_mappo
+    if algorithm == "qmix":
+        from torchrl_delay.policies.qmix import train_qmix as train
+    else:
+        from torchrl_delay.policies.mappo import train_mappo as train
 
-    summary = train_mappo(config, args.out, resume=args.resume)
+    summary = train(config, args.out, resume=args.resume)
     print(json.dumps(summary, indent=2, default=str))
     return summary
 

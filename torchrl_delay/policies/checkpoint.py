@@ -59,6 +59,7 @@ __all__ = [
 #: algorithm -> builder ``(config, env) -> TensorDictModule``, or ``"module:function"`` imported lazily.
 _BUILDERS: dict[str, str | Callable[[dict, EnvBase], TensorDictModule]] = {
     "mappo": "torchrl_delay.policies.mappo:build_actor",
+    "qmix": "torchrl_delay.policies.qmix:build_actor",
 }
 
 _REQUIRED_META = ("task", "algorithm", "config")

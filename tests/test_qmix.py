@@ -1,0 +1,212 @@
+"""QMIX: a tiny run end to end (+ resume), checkpoints, valid actions, the loss learns, wrong task."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_delay.envs import make_env
+from torchrl_delay.policies import PolicyCheckpointError, load_policy, read_meta, save_policy
+from torchrl_delay.policies.qmix import (
+    build_actor,
+    build_exploration_policy,
+    epsilon_at,
+    make_loss_module,
+    merge_config,
+    qmix_update,
+    team_transitions,
+    train_qmix,
+)
+
+TASK = "mpe/simple_spread_v3"
+GROUP = "agent"
+OBS, ACTION = (GROUP, "observation"), (GROUP, "action")
+TINY = {
+    "task": TASK,
+    "name": "tiny_qmix",
+    "num_envs": 4,
+    "total_frames": 200,  # 2 iterations of 4 envs x 25 steps
+    "env": {"max_steps": 25},
+    "buffer_episodes": 64,
+    "batch_episodes": 4,
+    "updates_per_batch": 2,
+    "learning_starts_episodes": 4,
+    "eps_anneal_frames": 400,
+    "target_update_interval": 2,
+    "eval_every": 1,
+    "eval_episodes": 4,
+    "final_eval_episodes": 6,
+    "agent": {"num_cells": [16]},
+    "mixer": {"embed_dim": 8},
+}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """Two iterations of QMIX, then a resume for a third one."""
+    out = tmp_path_factory.mktemp("qmix")
+    first = train_qmix(TINY, out, verbose=False)
+    second = train_qmix({**TINY, "total_frames": 300}, out, resume=True, verbose=False)
+    return out, first, second
+
+
+def _greedy(policy, td):
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        return policy(td.clone())[ACTION]
+
+
+def test_tiny_run_ships_a_policy_that_loads_and_acts(tiny_run):
+    out, first, second = tiny_run
+    assert first["iterations"] == 2 and first["frames"] == 200 and first["updates"] == 4
+    assert second["iterations"] == 3 and second["frames"] == 300  # resumed, not restarted
+    for suffix in (".pt", ".json", "_curve.csv", "_curve.png", "_train_state.pt"):
+        assert (out / f"tiny_qmix{suffix}").exists(), suffix
+    assert (out / "tiny_qmix_logs" / "scalars" / "train_episode_reward.csv").exists()
+    meta = read_meta(out / "tiny_qmix.json")
+    for key in ("task", "algorithm", "config", "frames", "wall_time_s", "git_commit"):
+        assert key in meta, key
+    assert meta["task"] == TASK and meta["algorithm"] == "qmix" and meta["group"] == GROUP
+    assert meta["eval_episodes"] == 6 and meta["eval_kind"].startswith("final")
+    assert meta["dims"] == {GROUP: {"n_agents": 3, "obs_dim": 18, "action_dim": 5}}
+    assert meta["eval_return_mean_rdc_scale"] == pytest.approx(3 * meta["eval_return_mean"])
+    assert isinstance(torch.load(out / "tiny_qmix.pt", weights_only=True), dict)
+
+    policy = load_policy(out / "tiny_qmix.pt", task=TASK)
+    assert list(policy.in_keys) == [OBS]
+    env = make_env(TASK, num_envs=4, seed=1, max_steps=25)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(25, policy, break_when_any_done=False)
+    action = td[ACTION]
+    assert action.shape == (4, 25, 3) and action.dtype == torch.int64
+    spec = env.full_action_spec[ACTION]
+    assert spec.is_in(td[:, 0][ACTION])  # valid categorical indices of the env's spec
+    assert int(action.min()) >= 0 and int(action.max()) < 5
+
+
+def test_round_trip_gives_identical_greedy_actions(tmp_path):
+    torch.manual_seed(0)
+    env = make_env(TASK, num_envs=6, seed=3, max_steps=25)
+    actor = build_actor(TINY, env)
+    save_policy(actor, tmp_path / "rt", {"task": TASK, "algorithm": "qmix", "config": TINY})
+    loaded = load_policy(tmp_path / "rt.json", env=env)
+    td = env.rollout(5, actor, break_when_any_done=False)[:, -1]  # not just reset states
+    a0 = _greedy(actor, td)
+    assert torch.equal(a0, _greedy(loaded, td))
+    assert torch.equal(a0, _greedy(loaded, td))  # deterministic across calls
+    # The greedy action is the argmax of the Q values the policy writes.
+    out = loaded(td.clone())
+    assert torch.equal(out[ACTION], out[GROUP, "action_value"].argmax(-1))
+
+
+def test_exploration_follows_epsilon():
+    config = merge_config(TINY)
+    env = make_env(TASK, num_envs=64, seed=0, max_steps=25)
+    actor = build_actor(config, env)
+    policy, egreedy = build_exploration_policy(config, env, actor)
+    td = env.reset()
+    greedy = _greedy(actor, td)
+    egreedy.eps.fill_(0.0)
+    with set_exploration_type(ExplorationType.RANDOM):
+        assert torch.equal(policy(td.clone())[ACTION], greedy)
+        egreedy.eps.fill_(1.0)
+        explored = policy(td.clone())[ACTION]
+    assert (explored != greedy).float().mean() > 0.5  # uniform: 80 % differ in expectation
+    assert epsilon_at(config, 0) == 1.0 and epsilon_at(config, 10**9) == pytest.approx(
+        config["eps_end"]
+    )
+
+
+def test_the_loss_learns_the_action_that_pays():
+    """Team reward 1 when agent 0 takes action 2, episodes ending at every step: a bandit.
+
+    The target is then the reward itself, so the mixed Q must fit it and agent 0's greedy action must
+    become 2; wrong action indexing, reward key or done handling breaks this.
+    """
+    torch.manual_seed(0)
+    config = merge_config({**TINY, "lr": 3e-3, "agent": {"num_cells": [32]}})
+    env = make_env(TASK, num_envs=16, seed=0, max_steps=25)
+    loss = make_loss_module(config, env)
+    collector = Collector(
+        env, None, frames_per_batch=400, total_frames=400, auto_register_policy_transforms=False
+    )
+    batch = next(iter(collector))
+    collector.shutdown()
+    pays = (batch[ACTION][..., 0] == 2).float().unsqueeze(-1)  # [16, 25, 1]
+    batch.set(("next", GROUP, "reward"), pays.unsqueeze(-2).expand(16, 25, 3, 1).clone())
+    ones = torch.ones(16, 25, 1, dtype=torch.bool)
+    batch.set(("next", "done"), ones)
+    batch.set(("next", "terminated"), ones)
+    rb = ReplayBuffer(storage=LazyTensorStorage(16), batch_size=16)
+    rb.extend(team_transitions(batch, GROUP))
+    assert torch.equal(rb[:]["next", "reward"], pays)
+    optim = torch.optim.Adam(loss.parameters(), lr=config["lr"])
+    first = qmix_update(loss, optim, rb, 1, 10.0)["loss"]
+    qmix_update(loss, optim, rb, 300, 10.0)
+    last = qmix_update(loss, optim, rb, 5, 10.0)["loss"]
+    assert last < 0.2 * first
+    greedy = _greedy(loss.local_value_network, batch.reshape(-1))
+    assert (greedy[:, 0] == 2).float().mean() > 0.9
+
+
+def test_checkpoint_for_another_task_raises(tiny_run):
+    out = tiny_run[0]
+    with pytest.raises(PolicyCheckpointError, match=r"not 'mpe/simple_tag_v3'"):
+        load_policy(out / "tiny_qmix.pt", task="mpe/simple_tag_v3")
+    tag = make_env("mpe/simple_tag_v3", num_envs=2, seed=0, max_steps=5)
+    with pytest.raises(PolicyCheckpointError):
+        load_policy(out / "tiny_qmix.pt", env=tag)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="Unknown QMIX config keys"):
+        merge_config({"epochs": 3})
+    with pytest.raises(ValueError, match="value_estimator"):
+        merge_config({"value_estimator": "gae"})
+    assert merge_config({})["name"] == "qmix_mpe_simple_spread_v3"
+
+
+def test_train_policy_script_dispatches_on_algorithm(tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root / "benchmarks"))
+    try:
+        import train_policy
+    finally:
+        sys.path.pop(0)
+    cfg = tmp_path / "q.yaml"
+    cfg.write_text(yaml.safe_dump({**TINY, "algorithm": "qmix", "total_frames": 100}))
+    summary = train_policy.main(["--config", str(cfg), "--out", str(tmp_path / "out")])
+    assert summary["frames"] == 100
+    assert read_meta(tmp_path / "out" / "tiny_qmix.json")["algorithm"] == "qmix"
+    for shipped in sorted((root / "configs").glob("qmix_*.yaml")):
+        merge_config(yaml.safe_load(shipped.read_text()))  # the shipped configs are valid
+
+
+def test_tag_policy_acts_for_the_adversaries_only(tmp_path):
+    """Tag exposes only the adversary group (the prey is scripted inside the env)."""
+    tag = "mpe/simple_tag_v3"
+    config = {**TINY, "task": tag, "group": "adversary", "name": "tiny_tag"}
+    summary = train_qmix({**config, "total_frames": 100}, tmp_path, verbose=False)
+    assert summary["frames"] == 100
+    meta = read_meta(tmp_path / "tiny_tag.json")
+    assert meta["dims"] == {"adversary": {"n_agents": 3, "obs_dim": 16, "action_dim": 5}}
+    policy = load_policy(tmp_path / "tiny_tag.pt", task=tag)
+    env = make_env(tag, num_envs=3, seed=2, max_steps=25)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(25, policy, break_when_any_done=False)
+    assert td["adversary", "action"].shape == (3, 25, 3)
+    assert env.full_action_spec["adversary", "action"].is_in(td[:, 0]["adversary", "action"])
