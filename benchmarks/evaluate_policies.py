@@ -82,6 +82,46 @@ class ZeroAction(TensorDictModuleBase):
         return td.set(self.out_keys[0], obs.new_zeros(*obs.shape[:-1], self.action_dim))
 
 
+def task_outcome(task: str, td) -> str:
+    """What the quality bar asks beyond the return, from a deterministic ``[N, T]`` rollout.
+
+    * Walker2d: the share of episodes that run to the time limit (the torso never fell);
+    * Reacher: the final fingertip-to-target distance (``agent_1``'s own ``fingertip - target``
+      features) and the share of episodes ending within 0.05 of the target (arm length 0.21).
+    """
+    from torchrl_delay.experiments.evaluate import first_episode_mask
+
+    first = first_episode_mask(td)
+    if task.startswith("mamujoco/Walker2d"):
+        terminated = (td["next", "terminated"].reshape(*td.shape, -1).any(-1) & first).any(-1)
+        return f"{100 * (1 - terminated.float().mean()):.0f} % of episodes reach the time limit"
+    if task.startswith("mamujoco/Reacher"):
+        last = first.sum(-1) - 1  # index of each episode's last step
+        rel = td["next", "agent_1", "observation"][..., 0, 3:6]  # [N, T, 3]
+        dist = rel[torch.arange(td.shape[0]), last].norm(dim=-1)
+        return (
+            f"final fingertip-target distance median {dist.median():.3f}, "
+            f"{100 * (dist < 0.05).float().mean():.0f} % within 0.05"
+        )
+    return ""
+
+
+def evaluate_with_outcome(policy, task: str, episodes: int, seed: int, env_kwargs: dict):
+    """:func:`evaluate_policy`'s returns (same seeding, same numbers) and :func:`task_outcome`."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from torchrl_delay.envs import make_env, task_layout
+    from torchrl_delay.experiments.evaluate import returns_from_rollout
+
+    max_steps = int(env_kwargs.get("max_steps", 100))
+    with torch.random.fork_rng(devices=[]), set_exploration_type(ExplorationType.DETERMINISTIC):
+        torch.manual_seed(seed)
+        env = make_env(task, num_envs=episodes, seed=seed, **env_kwargs)
+        with torch.no_grad():
+            td = env.rollout(max_steps, policy, break_when_any_done=False)
+    return returns_from_rollout(td, task_layout(task)), task_outcome(task, td)
+
+
 def _row(task, name, rets, max_steps, extra=""):
     mean, std = float(rets.mean()), float(rets.std())
     se = std / math.sqrt(rets.numel())
@@ -97,10 +137,12 @@ def _row(task, name, rets, max_steps, extra=""):
     }
 
 
-def evaluate_dir(directory, episodes: int, seed: int) -> list[dict]:
+def evaluate_dir(directory, episodes: int, seed: int, tasks=None) -> list[dict]:
     rows = []
     metas = sorted(Path(directory).glob("*.json"))
     metas = [m for m in metas if m.with_suffix(".pt").exists()]
+    if tasks:
+        metas = [m for m in metas if read_meta(m)["task"] in tasks]
     if not metas:
         raise SystemExit(f"No shipped policies (<name>.pt + <name>.json) in {directory}.")
     baselines_done = set()
@@ -110,7 +152,7 @@ def evaluate_dir(directory, episodes: int, seed: int) -> list[dict]:
         max_steps = int(env_kwargs.get("max_steps", 100))
         t0 = time.perf_counter()
         policy = load_policy(js)
-        rets = evaluate_policy(policy, task, episodes, seed, env_kwargs)
+        rets, outcome = evaluate_with_outcome(policy, task, episodes, seed, env_kwargs)
         note = (
             f"{meta['algorithm']}, {meta.get('frames', '?')} frames, "
             f"{meta.get('cpu_time_s', meta.get('wall_time_s', '?'))} CPU-s; shipped "
@@ -119,16 +161,16 @@ def evaluate_dir(directory, episodes: int, seed: int) -> list[dict]:
         )
         dims = meta.get("dims", {})
         rdc = _rdc_note(task, float(rets.mean()), dims)
-        rows.append(_row(task, js.stem, rets, max_steps, f"{note}; {rdc}" if rdc else note))
+        note = "; ".join(x for x in (note, rdc, outcome) if x)
+        rows.append(_row(task, js.stem, rets, max_steps, note))
         print(f"evaluated {js.stem} in {time.perf_counter() - t0:.1f}s", flush=True)
         key = (task, max_steps, tuple(sorted(env_kwargs.items())))
         if key in baselines_done:
             continue
         baselines_done.add(key)
-        rets = evaluate_policy(None, task, episodes, seed, env_kwargs)
-        rows.append(
-            _row(task, "random", rets, max_steps, _rdc_note(task, float(rets.mean()), dims))
-        )
+        rets, outcome = evaluate_with_outcome(None, task, episodes, seed, env_kwargs)
+        note = "; ".join(x for x in (_rdc_note(task, float(rets.mean()), dims), outcome) if x)
+        rows.append(_row(task, "random", rets, max_steps, note))
         if task.startswith("mpe/") and dims:  # discrete actions: 0 is "stay"
             rets = evaluate_policy(NoOpAction(dims), task, episodes, seed, env_kwargs)
             note = _rdc_note(task, float(rets.mean()), dims)
@@ -169,11 +211,12 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--episodes", type=int, default=500, help="episodes per policy (>= 100)")
     parser.add_argument("--seed", type=int, default=20_000, help="evaluation seed")
     parser.add_argument("--write", default=None, help="also write the table (markdown) here")
+    parser.add_argument("--tasks", nargs="*", default=None, help="only these tasks (default all)")
     args = parser.parse_args(argv)
     if args.episodes < 100:
         parser.error("--episodes must be >= 100")
     torch.set_num_threads(1)
-    rows = evaluate_dir(args.dir, args.episodes, args.seed)
+    rows = evaluate_dir(args.dir, args.episodes, args.seed, args.tasks)
     table = to_markdown(rows, args.seed)
     print(table)
     if args.write:
