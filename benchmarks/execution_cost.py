@@ -10,11 +10,14 @@ action, ``torch.set_num_threads(--threads)``; the machine and its load average a
   control step) against this project's :class:`~torchrl_delay.channel.DelayChannel` +
   :class:`~torchrl_delay.filtering.BeliefFilter` (an untrained
   :class:`~torchrl_delay.world_model.GRUWorldModel` of the same size: cost does not depend on weights),
-  measured as the extra time of an ``env.step`` over the bare step (so the channel is included).
+  measured as the extra time of an ``env.step`` over the bare step (so the channel is included);
+  beside it the same filter with ``rollout="propagated"`` (one GRU step per stream and control step,
+  the delayed correction carried to now through the identity Jacobian), both ratios from one run.
 * **b** — VMAS ``balance`` (3 agents, 2 blocks of 6) at 1, 64, 1024 and 4096 envs, delay U[3, 9] with
   10 % Gilbert–Elliott loss (bursts of 3), ``max_delay`` 12: throughput (agent-steps/s) and overhead over
   the bare env step of the channel alone (with and without the ``packets`` output), + the damped
-  kinematic filter, + the GRU filter (the shipped ``results/world_models/vmas_balance.pt``, 1 × 64).
+  kinematic filter, + the GRU filter (the shipped ``results/world_models/vmas_balance.pt``, 1 × 64),
+  + the GRU filter with ``rollout="propagated"``.
   The *compute floor* replays the GRU filter's own model calls (the same batch sizes, i.e. the same
   number of GRU steps on the same streams) as a bare loop of ``nn.GRUCell`` layers; the filter's cost is
   compared with it. The average number of model (GRU) steps per stream per control step is given for a
@@ -150,6 +153,13 @@ def mpe_envs(delay: int, model: GRUWorldModel, device: str) -> dict[str, EnvBase
         "channel+gru": TransformedEnv(
             base(), Compose(DelayChannel(layout, FixedDelay(delay)), BeliefFilter(layout, model))
         ),
+        "channel+gru_prop": TransformedEnv(
+            base(),
+            Compose(
+                DelayChannel(layout, FixedDelay(delay)),
+                BeliefFilter(layout, model, rollout="propagated"),
+            ),
+        ),
     }
 
 
@@ -169,11 +179,18 @@ def mpe_case(delay: int, hidden: int, layers: int, steps: int, repeats: int, dev
     fns = {name: env_stepper(env) for name, env in envs.items()}
     fns["authors"] = lambda: authors.step(packets)
     interleaved_ms(fns, 20, 1)  # warm-up
-    filt = envs["channel+gru"].transform[1]
-    st = next(iter(filt._state.values()))
-    m0, s0 = st.model_steps, st.stream_steps
+    states = {
+        name: next(iter(envs[name].transform[1]._state.values()))
+        for name in ("channel+gru", "channel+gru_prop")
+    }
+    before = {name: (st.model_steps, st.stream_steps) for name, st in states.items()}
     ms = interleaved_ms(fns, steps, repeats)
+    per_stream = {
+        name: (st.model_steps - before[name][0]) / max(1, st.stream_steps - before[name][1])
+        for name, st in states.items()
+    }
     ours = ms["channel+gru"] - ms["bare"]
+    prop = ms["channel+gru_prop"] - ms["bare"]
     return {
         "delay": delay,
         "max_delay": delay,
@@ -185,7 +202,11 @@ def mpe_case(delay: int, hidden: int, layers: int, steps: int, repeats: int, dev
         "channel_gru_ms": ours,
         "gru_filter_ms": ms["channel+gru"] - ms["channel"],
         "ratio_authors_over_ours": ms["authors"] / ours if ours > 0 else float("inf"),
-        "model_steps_per_stream": (st.model_steps - m0) / max(1, st.stream_steps - s0),
+        "model_steps_per_stream": per_stream["channel+gru"],
+        "channel_gru_prop_ms": prop,
+        "gru_prop_filter_ms": ms["channel+gru_prop"] - ms["channel"],
+        "ratio_authors_over_prop": ms["authors"] / prop if prop > 0 else float("inf"),
+        "prop_model_steps_per_stream": per_stream["channel+gru_prop"],
     }
 
 
@@ -250,13 +271,18 @@ def balance_case(num_envs: int, steps: int, repeats: int, device: str) -> dict:
             Compose(chan(), BeliefFilter(layout, DampedKinematic(0.5), process_noise=1e-3)),
         ),
         "channel+gru": TransformedEnv(base(), Compose(chan(), BeliefFilter(layout, gru))),
+        "channel+gru_prop": TransformedEnv(
+            base(), Compose(chan(), BeliefFilter(layout, gru, rollout="propagated"))
+        ),
     }
     fns = {name: env_stepper(env) for name, env in envs.items()}
     interleaved_ms(fns, min(steps, 10), 1)  # warm-up
     filt = envs["channel+gru"].transform[1]
+    prop = envs["channel+gru_prop"].transform[1]
     filt.trace_model_batches = trace = []
+    prop.trace_model_batches = trace_prop = []
     ms = interleaved_ms(fns, steps, repeats)
-    filt.trace_model_batches = None
+    filt.trace_model_batches = prop.trace_model_batches = None
     n_agents = layout["agents"].n_agents
     row: dict = {"num_envs": num_envs, "steps": steps, "repeats": repeats}
     for name, t in ms.items():
@@ -272,6 +298,9 @@ def balance_case(num_envs: int, steps: int, repeats: int, device: str) -> dict:
     row["gru_filter_ms"] = ms["channel+gru"] - ms["channel"]
     row["gru_filter_vs_floor"] = row["gru_floor_ms"] / row["gru_filter_ms"]
     row["gru_steps_per_stream"] = sum(trace) / (control_steps * s_all)
+    row["gru_prop_filter_ms"] = ms["channel+gru_prop"] - ms["channel"]
+    row["gru_prop_steps_per_stream"] = sum(trace_prop) / (control_steps * s_all)
+    row["gru_prop_speedup"] = row["gru_filter_ms"] / row["gru_prop_filter_ms"]
     return row
 
 
@@ -317,29 +346,45 @@ def markdown(res: dict) -> str:
             "",
             "## a. One env, 3 agents, delay 6, GRU 3 x 128 (ms per control step)",
             "",
-            "| authors' loop | channel | channel + GRU filter | GRU filter alone | ratio | GRU steps/stream |",
-            "|---|---|---|---|---|---|",
-            f"| {a['authors_ms']:.3f} | {a['channel_ms']:.3f} | {a['channel_gru_ms']:.3f} | "
+            "| rollout | authors' loop | channel | channel + GRU filter | GRU filter alone | ratio | "
+            "GRU steps/stream |",
+            "|---|---|---|---|---|---|---|",
+            f"| exact | {a['authors_ms']:.3f} | {a['channel_ms']:.3f} | {a['channel_gru_ms']:.3f} | "
             f"{a['gru_filter_ms']:.3f} | {a['ratio_authors_over_ours']:.1f}x | "
             f"{a['model_steps_per_stream']:.2f} |",
         ]
+        if "channel_gru_prop_ms" in a:
+            lines.append(
+                f"| propagated | (same run) | {a['channel_ms']:.3f} | {a['channel_gru_prop_ms']:.3f} | "
+                f"{a['gru_prop_filter_ms']:.3f} | {a['ratio_authors_over_prop']:.1f}x | "
+                f"{a['prop_model_steps_per_stream']:.2f} |"
+            )
     if "b" in res:
         lines += [
             "",
             "## b. VMAS balance, U[3, 9] + 10 % GE loss, max_delay 12",
             "",
             "| envs | bare ms | channel | no packets | + kinematic | + GRU | agent-steps/s (GRU) | "
-            "GRU filter ms | floor ms | floor/filter | GRU steps/stream |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
+            "GRU filter ms | floor ms | floor/filter | GRU steps/stream | + GRU propagated | "
+            "propagated filter ms | exact/propagated | propagated GRU steps/stream |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in res["b"]["rows"]:
+            prop = (
+                (
+                    f" {r['channel+gru_prop_overhead_pct']:+.0f} % | {r['gru_prop_filter_ms']:.2f} | "
+                    f"{r['gru_prop_speedup']:.1f}x | {r['gru_prop_steps_per_stream']:.2f} |"
+                )
+                if "gru_prop_filter_ms" in r
+                else " | | | |"
+            )
             lines.append(
                 f"| {r['num_envs']} | {r['bare_ms']:.2f} | {r['channel_overhead_pct']:+.0f} % | "
                 f"{r['channel_no_packets_overhead_pct']:+.0f} % | "
                 f"{r['channel+kinematic_overhead_pct']:+.0f} % | {r['channel+gru_overhead_pct']:+.0f} % | "
                 f"{r['channel+gru_agent_steps_per_s']:.0f} | {r['gru_filter_ms']:.2f} | "
                 f"{r['gru_floor_ms']:.2f} | {r['gru_filter_vs_floor']:.2f} | "
-                f"{r['gru_steps_per_stream']:.2f} |"
+                f"{r['gru_steps_per_stream']:.2f} |" + prop
             )
         sp = res["b"].get("steps_per_stream")
         if sp:
@@ -354,13 +399,16 @@ def markdown(res: dict) -> str:
             "",
             "## c. Growth (1 env MPE, 3 agents; ms per control step)",
             "",
-            "| max_delay | hidden | authors' loop | channel + GRU filter | ratio |",
-            "|---|---|---|---|---|",
+            "| max_delay | hidden | authors' loop | channel + GRU filter | ratio | propagated | "
+            "ratio (propagated) |",
+            "|---|---|---|---|---|---|---|",
         ]
         for r in res["c"]:
             lines.append(
                 f"| {r['max_delay']} | {r['layers']} x {r['hidden']} | {r['authors_ms']:.3f} | "
-                f"{r['channel_gru_ms']:.3f} | {r['ratio_authors_over_ours']:.1f}x |"
+                f"{r['channel_gru_ms']:.3f} | {r['ratio_authors_over_ours']:.1f}x | "
+                f"{r.get('channel_gru_prop_ms', float('nan')):.3f} | "
+                f"{r.get('ratio_authors_over_prop', float('nan')):.1f}x |"
             )
     return "\n".join(lines) + "\n"
 
@@ -395,6 +443,11 @@ def main() -> None:
                 f"ratio {a['ratio_authors_over_ours']:.1f}x | GRU steps/stream "
                 f"{a['model_steps_per_stream']:.2f}"
             )
+            print(
+                f"[a] propagated: channel+GRU {a['channel_gru_prop_ms']:.3f} ms (filter "
+                f"{a['gru_prop_filter_ms']:.3f}) | ratio {a['ratio_authors_over_prop']:.1f}x | GRU "
+                f"steps/stream {a['prop_model_steps_per_stream']:.2f}"
+            )
         if "b" in parts:
             rows = []
             for n in envs:
@@ -410,6 +463,12 @@ def main() -> None:
                     f" agent-steps/s) | GRU filter {row['gru_filter_ms']:.2f} ms vs floor "
                     f"{row['gru_floor_ms']:.2f} ms ({row['gru_filter_vs_floor']:.2f}) | "
                     f"{row['gru_steps_per_stream']:.2f} GRU steps/stream"
+                )
+                print(
+                    f"[b] {n:>5} envs, propagated: +GRU {row['channel+gru_prop_overhead_pct']:+.1f} % "
+                    f"({row['channel+gru_prop_agent_steps_per_s']:.0f} agent-steps/s) | GRU filter "
+                    f"{row['gru_prop_filter_ms']:.2f} ms ({row['gru_prop_speedup']:.1f}x faster than "
+                    f"exact) | {row['gru_prop_steps_per_stream']:.2f} GRU steps/stream"
                 )
             sp_envs = 64 if quick else 1024
             res["b"] = {
@@ -430,7 +489,8 @@ def main() -> None:
                 res["c"].append(r)
                 print(
                     f"[c] max_delay {d:>2}, hidden {h:>3}: authors {r['authors_ms']:.3f} ms | "
-                    f"ours {r['channel_gru_ms']:.3f} ms | ratio {r['ratio_authors_over_ours']:.1f}x"
+                    f"ours {r['channel_gru_ms']:.3f} ms | ratio {r['ratio_authors_over_ours']:.1f}x | "
+                    f"propagated {r['channel_gru_prop_ms']:.3f} ms ({r['ratio_authors_over_prop']:.1f}x)"
                 )
     res["machine"]["loadavg_end"] = os.getloadavg()
     out = Path(args.out)

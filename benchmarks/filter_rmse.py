@@ -13,11 +13,19 @@ communicated features (absolute frame) and the truth is printed for
 * ``gru`` / ``gru_alone``: the GRU world model with the Kalman filter / open-loop, when a checkpoint is
   given with ``--world-model`` (the world-model issue ships them).
 
+With ``--rollout propagated`` the learned-model filters use
+``BeliefFilter(rollout="propagated")`` (one GRU step per stream and control step, corrections carried
+to now through the identity Jacobian); ``--rollout both`` adds those as extra rows
+(``gru [propagated]``, ``gru_alone [propagated]``) beside the exact ones, on the same trajectories and
+packets. (Zero-order hold gives the same estimates in both modes, so it is not repeated.)
+
 ``Q`` of every model is its own one-step error measured on a separate calibration rollout
 (:func:`~torchrl_delay.filtering.one_step_error`); ``R = 0.4 Q``. Run::
 
     python benchmarks/filter_rmse.py                       # ~1 min
     python benchmarks/filter_rmse.py --loss 0.3 --num-envs 128
+    python benchmarks/filter_rmse.py --world-model results/world_models/vmas_balance.pt \
+        --rollout both --settings "fixed 6" "fixed 12" "uniform [3, 9]"
 """
 
 from __future__ import annotations
@@ -102,6 +110,15 @@ def main() -> None:
         "--loss", type=float, default=0.0, help="Gilbert-Elliott loss rate (bursts of 4)"
     )
     parser.add_argument("--world-model", type=str, default=None, help="GRU world-model checkpoint")
+    parser.add_argument(
+        "--rollout",
+        choices=("exact", "propagated", "both"),
+        default="exact",
+        help="roll-out mode of the GRU filters; 'both' adds the propagated ones as extra rows",
+    )
+    parser.add_argument(
+        "--settings", nargs="+", default=list(SETTINGS), help=f"subset of {list(SETTINGS)}"
+    )
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -124,12 +141,24 @@ def main() -> None:
         },
     }
     if "gru" in models:
-        filters["gru_alone"] = lambda: BeliefFilter(
-            layout, models["gru"], process_noise=q["gru"], mode="standalone"
-        )
+        rollouts = {
+            "exact": ["exact"],
+            "propagated": ["propagated"],
+            "both": ["exact", "propagated"],
+        }
+        filters.pop("gru")
+        for rollout in rollouts[args.rollout]:
+            tag = "" if args.rollout == "exact" or rollout == "exact" else " [propagated]"
+            for name, mode in (("gru", "kalman"), ("gru_alone", "standalone")):
+                filters[name + tag] = lambda mode=mode, rollout=rollout: BeliefFilter(
+                    layout, models["gru"], process_noise=q["gru"], mode=mode, rollout=rollout
+                )
+    unknown = set(args.settings) - set(SETTINGS)
+    if unknown:
+        raise SystemExit(f"unknown settings {sorted(unknown)}; choose from {list(SETTINGS)}")
     loss = GilbertElliottLoss.from_rate(args.loss, 4.0) if args.loss > 0 else None
     table: dict[str, dict[str, float]] = {}
-    for setting, delay in SETTINGS.items():
+    for setting, delay in ((k, SETTINGS[k]) for k in args.settings):
         reference = None
         for name, make in filters.items():
             rmse, truth = run(layout, delay(), loss, make(), args.num_envs, args.steps, args.seed)
@@ -144,7 +173,7 @@ def main() -> None:
             f"  {setting}: " + ", ".join(f"{n} {table[n][setting]:.4f}" for n in filters),
             flush=True,
         )
-    cols = list(SETTINGS)
+    cols = list(args.settings)
     print(
         f"\nRMSE of the communicated features (absolute frame), VMAS balance, {args.num_envs} envs x "
         f"{args.steps} steps, seed {args.seed}, loss {args.loss:.0%}\n"

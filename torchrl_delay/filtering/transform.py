@@ -50,6 +50,43 @@ outages. At an episode start ``x̂`` is the reset packet, ``P = R`` and ``h`` th
 it (``x̂ = z``) instead of a Kalman update; between packets it rolls out open-loop exactly like the
 Kalman mode.
 
+Roll-out modes
+--------------
+``rollout="exact"`` (the default, the paper's Algorithm 1) re-runs the model from the verified state
+to now whenever a packet moves it: ``d`` model steps per stream and control step at a fixed delay
+``d``. ``rollout="propagated"`` is the delayed-measurement extrapolation of Alexander (1991) /
+Larsen et al. (1998) with the filter's own Jacobian: the trajectory is *one* prediction chain per
+stream, and the model runs exactly **once** per stream and control step, at the current stamp.
+
+*Decision*: when the chain reaches a stamp ``s`` (``s`` is "now"), the model step that produced it is
+stored as its local affine map ``x[s] = J[s] ⊙ x[s-1] + b[s]`` with ``b[s] = f(x_lin, h) - J[s] ⊙ x_lin``
+(``x_lin`` the state it was run from, ``J = I`` unless the model gives its diagonal Jacobian). A
+re-walk of older stamps (steps 2-3 above) uses these frozen maps instead of the model: a Kalman
+correction ``δ`` at stamp ``s`` reaches every later stamp through the product of the frozen ``J``
+(with the default identity, the same ``δ`` is added to every later chain state), covariances follow ``P = J² P + Q`` exactly as in the
+exact mode, packets are processed in timestamp order with the same gains, and late (overtaking)
+packets are re-filtered the same way. Only the current stamp runs the model, from the *corrected*
+previous state. Consequences:
+
+* the GRU hidden state is the chain's own: a correction never re-runs the GRU, so ``h`` at a stamp is
+  the one computed when that stamp was "now" (from the state then), and the next step continues from
+  it. The exact mode's "verified hidden state" separation is given up for a constant cost;
+* for a model whose map is affine in ``x`` with ``h`` independent of ``x`` (zero-order hold,
+  ``x + c``, :class:`~torchrl_delay.filtering.models.DiagonalLinear`) both modes give the same
+  estimates up to float rounding; for the GRU they differ by the linearisation error (see
+  ``benchmarks/filter_rmse.py --rollout both``). That error is not small: the GRU carries its
+  dynamics (velocities) in ``h`` and in the increments it produced from the uncorrected chain, and
+  a correction reaches neither; the exact re-roll feeds the corrected state through the recurrence
+  again. On VMAS balance with the shipped world model the RMSE vs truth is about 1.2-1.5x the exact
+  mode's (fixed delay 6: 0.027 vs 0.018; stale 0.041). A dense one-step Jacobian (finite
+  differences, ``h`` fixed) did not close the gap in a trial, so it is not offered. Use this mode
+  where ``d`` GRU steps per control step do not fit the budget, the exact mode where accuracy
+  matters;
+* resets, partial resets, NaN/inf packets (skipped), circular features (wrapped innovations) and the
+  ``"standalone"`` mode are handled exactly as in the exact mode; standalone + propagated sets the
+  chain to the packet at its stamp and carries the offset to now through the frozen maps;
+* during an outage the chain is extended open-loop by one model step per control step (as exact).
+
 Optional outputs, beside the observation: ``belief_var`` ``[..., C]`` (the diagonal covariance),
 ``belief_age`` ``[..., K]`` (steps since the newest packet used), ``belief_error`` ``[..., C]`` (estimate
 minus truth in absolute coordinates; metrics only, never for the policy).
@@ -138,13 +175,17 @@ class StreamLayout:
 class _FilterState:
     """Per-group trajectory ring ``[R, S, ...]`` (``R = M + 1`` stamps, ``S = N·A·K`` streams)."""
 
-    def __init__(self, n, a, k, d, h, m, device, dtype) -> None:
+    def __init__(self, n, a, k, d, h, m, device, dtype, propagated: bool = False) -> None:
         r, s = m + 1, n * a * k
         self.x = torch.zeros(r, s, d, device=device, dtype=dtype)
         self.P = torch.zeros(r, s, d, device=device, dtype=dtype)
         self.h = torch.zeros(r, s, h, device=device, dtype=dtype)
         self.z = torch.zeros(r, s, d, device=device, dtype=dtype)
         self.zmask = torch.zeros(r, s, dtype=torch.bool, device=device)
+        # rollout="propagated": the frozen affine map of the model step that produced each stamp
+        # (offset b; Jacobian diagonal J, allocated on first use by a model that gives one)
+        self.b = torch.zeros(r, s, d, device=device, dtype=dtype) if propagated else None
+        self.J: torch.Tensor | None = None
         self.newest = torch.zeros(
             s, dtype=torch.long, device=device
         )  # stamp of the newest packet used
@@ -152,6 +193,7 @@ class _FilterState:
         self.shape = (n, a, k)
         self.skipped = 0  # packets with NaN/inf values
         self.model_steps = 0  # stream-steps of the transition model (the GRU's work)
+        self.propagated_steps = 0  # stream-steps re-walked with a frozen affine map (no model)
         self.stream_steps = 0  # stream-control-steps filtered
         # Per-stream constants, built once (see BeliefFilter._constants).
         self.const: dict[str, torch.Tensor | None] = {}
@@ -169,11 +211,27 @@ class BeliefFilter(Transform):
             defaults to ``model.process_noise()``.
         measurement_ratio: ``c`` in ``R = c · Q`` (0.4 by default, see the module docstring).
         mode: ``"kalman"`` (predict/update) or ``"standalone"`` (reset to each packet, no update).
+        rollout: ``"exact"`` (re-run the model from the verified state to now, the paper's) or
+            ``"propagated"`` (one prediction chain, corrections carried to now through each step's
+            frozen Jacobian: one model step per stream and control step); see the module docstring.
         covariance_cap: ``P ≤ covariance_cap · Q``.
         outputs: optional extra entries: ``"variance"``, ``"age"``, ``"error"``.
         keys: the channel's key names (:class:`~torchrl_delay.channel.ChannelKeys`).
 
     See the module docstring for the recursion.
+
+    Example:
+        >>> from torchrl.envs import Compose, TransformedEnv
+        >>> from torchrl_delay.channel import DelayChannel, FixedDelay
+        >>> from torchrl_delay.envs import make_env, task_layout
+        >>> from torchrl_delay.filtering import ZeroOrderHold
+        >>> layout = task_layout("vmas/balance")
+        >>> filt = BeliefFilter(layout, ZeroOrderHold(), process_noise=1e-3, rollout="propagated")
+        >>> env = TransformedEnv(make_env("vmas/balance", num_envs=2, seed=0),
+        ...                      Compose(DelayChannel(layout, FixedDelay(6)), filt))
+        >>> _ = env.rollout(20)
+        >>> s = filt.statistics()["agents"]; s["model_steps"] / s["stream_steps"]
+        1.0
     """
 
     def __init__(
@@ -184,6 +242,7 @@ class BeliefFilter(Transform):
         process_noise: float | torch.Tensor | dict | None = None,
         measurement_ratio: float = 0.4,
         mode: Literal["kalman", "standalone"] = "kalman",
+        rollout: Literal["exact", "propagated"] = "exact",
         covariance_cap: float = 100.0,
         outputs: Sequence[Output] = (),
         keys: ChannelKeys | None = None,
@@ -194,6 +253,8 @@ class BeliefFilter(Transform):
         super().__init__(in_keys=obs_keys, out_keys=obs_keys)
         if mode not in ("kalman", "standalone"):
             raise ValueError(f"mode must be 'kalman' or 'standalone', got {mode!r}.")
+        if rollout not in ("exact", "propagated"):
+            raise ValueError(f"rollout must be 'exact' or 'propagated', got {rollout!r}.")
         if measurement_ratio < 0 or covariance_cap <= 0:
             raise ValueError("measurement_ratio must be >= 0 and covariance_cap > 0.")
         bad = set(outputs) - {"variance", "age", "error"}
@@ -201,7 +262,7 @@ class BeliefFilter(Transform):
             raise ValueError(
                 f"Unknown outputs {sorted(bad)}; choose from 'variance', 'age', 'error'."
             )
-        self.layout, self.mode = layout, mode
+        self.layout, self.mode, self.rollout = layout, mode, rollout
         models = model if isinstance(model, dict) else {g.group: model for g in layout.groups}
         missing = [g.group for g in layout.groups if g.group not in models]
         if missing:
@@ -317,7 +378,17 @@ class BeliefFilter(Transform):
             h0 = self.model_of(g).init_hidden(x0)
             st = self._state.get(g.group)
             if st is None or st.shape != (n, a, streams.k) or st.x.device != z.device:
-                st = _FilterState(n, a, streams.k, streams.d, h0.shape[-1], m, z.device, z.dtype)
+                st = _FilterState(
+                    n,
+                    a,
+                    streams.k,
+                    streams.d,
+                    h0.shape[-1],
+                    m,
+                    z.device,
+                    z.dtype,
+                    propagated=self.rollout == "propagated",
+                )
                 self._state[g.group] = st
                 env_mask = torch.ones(n, dtype=torch.bool, device=z.device)
             else:
@@ -517,12 +588,16 @@ class BeliefFilter(Transform):
         """Re-filter the window positions (see :meth:`_advance`)."""
         r, s_all = st.x.shape[0], st.x.shape[1]
         q, cap, blocks = c["q"], c["cap"], c["blocks"]
+        propagated = st.b is not None
+        now = len(slots) - 1
         for i in range(len(slots)):
             n_act, n_run, n_z = counts[0][i], counts[1][i], counts[2][i]
             if n_act == 0:
                 continue
             slot, prev = slots[i], (slots[i] - 1) % r
-            if n_run:
+            if n_run and propagated and i < now:
+                self._propagate(st, c, slot, prev, n_run, run[i])
+            elif n_run:
                 st.model_steps += n_run
                 if trace is not None:
                     trace.append(n_run)
@@ -530,11 +605,15 @@ class BeliefFilter(Transform):
                     x_prev, h_prev, P_prev = st.x[prev], st.h[prev], st.P[prev]
                     x_pred, h_pred = model.step(x_prev, h_prev, blocks)
                     jac = model.jacobian_diag(x_prev, h_prev, blocks) if has_jac else None
+                    if propagated:  # freeze this step's affine map for later re-walks
+                        self._freeze(st, slot, x_pred, x_prev, jac)
                     st.x[slot] = x_pred
                     st.h[slot] = h_pred
                     P_new = P_prev + q if jac is None else jac * jac * P_prev + q
                     torch.minimum(P_new, cap, out=st.P[slot])
                 else:
+                    if propagated:  # not reached: the current stamp runs every stream
+                        raise AssertionError("propagated roll-out: a gathered model step")
                     idx = run[i].nonzero().squeeze(-1)
                     x_prev = st.x[prev].index_select(0, idx)
                     h_prev = st.h[prev].index_select(0, idx)
@@ -553,6 +632,8 @@ class BeliefFilter(Transform):
                     x_new, P_new = self._update(st.x[slot], st.P[slot], st.z[slot], c, None)
                     st.x[slot] = x_new
                     st.P[slot] = P_new
+                elif propagated:
+                    self._update_masked(st, c, slot, has_z[i])
                 else:
                     idx = has_z[i].nonzero().squeeze(-1)
                     x_new, P_new = self._update(
@@ -564,6 +645,50 @@ class BeliefFilter(Transform):
                     )
                     st.x[slot].index_copy_(0, idx, x_new)
                     st.P[slot].index_copy_(0, idx, P_new)
+
+    @staticmethod
+    def _freeze(st: _FilterState, slot: int, x_pred, x_prev, jac) -> None:
+        """``rollout="propagated"``: store the model step at the current stamp as its affine map
+        ``x_pred = J ⊙ x_prev + b`` (``J = I`` when ``jac`` is ``None``)."""
+        if jac is None:
+            torch.sub(x_pred, x_prev, out=st.b[slot])
+            if st.J is not None:
+                st.J[slot] = 1.0
+            return
+        if st.J is None:
+            st.J = torch.ones_like(st.b)
+        st.J[slot] = jac
+        torch.sub(x_pred, jac * x_prev, out=st.b[slot])
+
+    def _propagate(self, st: _FilterState, c: dict, slot: int, prev: int, n_run: int, run_i):
+        """``rollout="propagated"``: re-walk an older stamp with its frozen affine map, no model call:
+        ``x = J ⊙ x_prev + b``, ``P = min(J² P + Q, cap)``; the hidden state is left as it was.
+
+        *Decision*: full-width and masked (``torch.where`` on the streams walked here), not gathered:
+        these are a few elementwise ops, cheaper over all streams than ``nonzero`` + gathers."""
+        st.propagated_steps += n_run
+        x_prev, P_prev = st.x[prev], st.P[prev]
+        J = None if st.J is None else st.J[slot]
+        if J is None:
+            x_new, P_new = x_prev + st.b[slot], P_prev + c["q"]
+        else:
+            x_new, P_new = torch.addcmul(st.b[slot], J, x_prev), J * J * P_prev + c["q"]
+        P_new = torch.minimum(P_new, c["cap"])
+        if n_run == st.x.shape[1]:
+            st.x[slot] = x_new
+            st.P[slot] = P_new
+            return
+        sel = run_i.unsqueeze(-1)
+        st.x[slot] = torch.where(sel, x_new, st.x[slot])
+        st.P[slot] = torch.where(sel, P_new, st.P[slot])
+
+    def _update_masked(self, st: _FilterState, c: dict, slot: int, has_z_i) -> None:
+        """``rollout="propagated"``: the Kalman update of the streams holding a packet at ``slot``,
+        full-width and masked like :meth:`_propagate` (the same maths as the gathered update)."""
+        x_new, P_new = self._update(st.x[slot], st.P[slot], st.z[slot], c, None)
+        sel = has_z_i.unsqueeze(-1)
+        st.x[slot] = torch.where(sel, x_new, st.x[slot])
+        st.P[slot] = torch.where(sel, P_new, st.P[slot])
 
     # ------------------------------------------------------------------ outputs
     def _write(self, g: GroupLayout, st: _FilterState, td: TensorDictBase, n: int, a: int) -> None:
@@ -600,19 +725,24 @@ class BeliefFilter(Transform):
     def statistics(self) -> dict[str, dict[str, int]]:
         """Per group: packets skipped because they held NaN or inf, the transition model's work
         (``model_steps``: stream-steps it ran) and ``stream_steps`` (streams x control steps), so
-        ``model_steps / stream_steps`` is the average model steps per stream per control step."""
+        ``model_steps / stream_steps`` is the average model steps per stream per control step;
+        ``propagated_steps``: stream-steps re-walked with a frozen map (``rollout="propagated"``)."""
         return {
             str(g): {
                 "skipped_non_finite": st.skipped,
                 "model_steps": st.model_steps,
                 "stream_steps": st.stream_steps,
+                "propagated_steps": st.propagated_steps,
             }
             for g, st in self._state.items()
         }
 
     def __repr__(self) -> str:
         models = {k: type(m).__name__ for k, m in self._models.items()}
-        return f"{type(self).__name__}(models={models}, mode={self.mode!r}, c={self.measurement_ratio})"
+        return (
+            f"{type(self).__name__}(models={models}, mode={self.mode!r}, "
+            f"rollout={self.rollout!r}, c={self.measurement_ratio})"
+        )
 
     def model_of(self, g: GroupLayout) -> TransitionModel:
         """The transition model of group ``g``."""
