@@ -75,7 +75,7 @@ def plot(runs: list[dict], path: Path) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
     ax.set_ylabel("normalised MSE (one step)")
-    ax.set_title("GRU world models: validation (solid), train (dotted), best epoch (dot)")
+    ax.set_title("GRU world models: validation (solid), train (dotted), best (dot)", fontsize=9)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7)
     fig.tight_layout()

@@ -4,6 +4,7 @@
 # Reward (gymnasium Walker2d-v5): forward velocity + 1 per healthy step - control cost; an episode ends
 # when the torso falls (terminated) or after 1000 steps. Random policy ~ 0-50.
 # Train: python benchmarks/train_policy.py --config configs/mappo_mamujoco_walker2d_2x3.yaml --out results/policies/
+# (the shipped run: 960k frames with entropy_coeff 0, then --resume results/policies/mappo_mamujoco_walker2d_2x3_train_state.pt)
 task: mamujoco/Walker2d-2x3
 algorithm: mappo
 name: mappo_mamujoco_walker2d_2x3
@@ -14,7 +15,7 @@ group: agent
 obs_norm: true
 num_envs: 16
 frames_per_batch: 8000    # 16 envs x 500 steps
-total_frames: 3000000
+total_frames: 2000000
 num_epochs: 10
 minibatch_size: 1000
 lr: 3.0e-4
@@ -22,7 +23,7 @@ max_grad_norm: 0.5
 gamma: 0.99
 lmbda: 0.95
 clip_epsilon: 0.2
-entropy_coeff: 0.0
+entropy_coeff: 1.0e-3    # 0.0 for the first 960k frames (plateau near 850: standing, little forward motion); resumed with 1e-3
 critic_coeff: 0.5
 loss_critic_type: smooth_l1
 normalize_advantage: true
