@@ -2,7 +2,7 @@
 
 python benchmarks/paper_experiments.py --task-config configs/paper/vmas_balance.yaml
 python benchmarks/paper_experiments.py --task-config configs/paper/mpe_simple_tag_v3.yaml \\
-    --experiments a_fixed_delay seeds=[0,1] episodes=16        # a quick run (overrides as key=value)
+    --experiments a_fixed_delay,b_random_loss seeds=[0,1] episodes=16   # a quick run (key=value overrides)
 python benchmarks/paper_experiments.py --task-config configs/paper/vmas_balance.yaml --backend ray
 python benchmarks/paper_experiments.py --summary                # results/paper/summary.md
 
@@ -34,7 +34,9 @@ def main() -> None:
     )
     parser.add_argument("--task-config", help="configs/paper/<task>.yaml")
     parser.add_argument(
-        "--experiments", nargs="+", default=sorted(EXPERIMENTS), choices=sorted(EXPERIMENTS)
+        "--experiments",
+        default=",".join(sorted(EXPERIMENTS)),
+        help=f"comma-separated, from {','.join(sorted(EXPERIMENTS))} (default all)",
     )
     parser.add_argument("--out", default="results/paper")
     parser.add_argument("--summary", action="store_true", help="only write <out>/summary.md")
@@ -63,7 +65,11 @@ def main() -> None:
             if getattr(args, key) is not None:
                 overrides[key] = getattr(args, key)
         command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
-        for name in args.experiments:
+        names = [n for n in args.experiments.split(",") if n]
+        unknown = sorted(set(names) - set(EXPERIMENTS))
+        if unknown:
+            parser.error(f"unknown experiments {unknown}; choose from {sorted(EXPERIMENTS)}")
+        for name in names:
             config = experiment_config(task_config, name, args.out, **overrides)
             os.makedirs(config["out_dir"], exist_ok=True)
             with open(os.path.join(config["out_dir"], "command.txt"), "w") as f:
