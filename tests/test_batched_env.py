@@ -135,3 +135,12 @@ def test_flee_action_runs_from_the_nearest_adversary_and_stays_inside():
     assert flee_action(obs) == 3  # down
     obs[2:4] = (0.0, -1.3)  # but far below the arena: the boundary pull wins
     assert flee_action(obs) == 4  # up
+
+
+def test_consecutive_seeds_give_disjoint_episodes():
+    # seeds 0 and 1 must not share episodes (with ``seed + i`` per instance they would share 3 of 4)
+    a = make_env("mpe/simple_spread_v3", num_envs=4, seed=0).reset()["agent", "observation"]
+    b = make_env("mpe/simple_spread_v3", num_envs=4, seed=1).reset()["agent", "observation"]
+    for i in range(4):
+        for j in range(4):
+            assert not torch.equal(a[i], b[j])

@@ -22,8 +22,10 @@ checked equal to the PettingZoo API in the tests). Agents driven by a fixed *scr
 prey of ``simple_tag``) act inside the instance: they have no action or reward entry, but their
 observation is reported under their group (``scripted_group_map``) for analysis.
 
-Seeding: ``set_seed(s)`` makes the next reset of instance ``i`` use seed ``s + i``; later resets
-continue each instance's own generator, so a seeded env replays exactly.
+Seeding: ``set_seed(s)`` makes the next reset of instance ``i`` use the ``i``-th seed spawned from
+``numpy.random.SeedSequence(s)``; later resets continue each instance's own generator, so a seeded env
+replays exactly. *Why not* ``s + i``: the experiments evaluate seeds ``0, 1, 2, ...`` on batches of
+instances, and with ``s + i`` seeds ``s`` and ``s + 1`` would share all but one episode.
 
 Example:
     >>> import mpe2.simple_spread_v4 as spread
@@ -409,4 +411,8 @@ class MultiAgentBatchEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         n = self.batch_size[0]
-        self._pending_seeds = [None if seed is None else int(seed) + i for i in range(n)]
+        if seed is None:
+            self._pending_seeds = [None] * n
+            return
+        children = np.random.SeedSequence(int(seed)).spawn(n)
+        self._pending_seeds = [int(c.generate_state(1)[0]) for c in children]

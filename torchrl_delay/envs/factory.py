@@ -22,7 +22,7 @@ task                      backend                                          group
 Batching: every task has batch ``[num_envs]`` (also for ``num_envs=1``). VMAS is natively vectorised;
 the mpe2 and MaMuJoCo tasks are :class:`~torchrl_delay.envs.batched.MultiAgentBatchEnv` over
 ``num_envs`` instances stepped in one loop (3x faster than TorchRL's ``PettingZooWrapper``, whose keys
-it keeps), seeded distinctly through ``set_seed(seed)`` (instance ``i`` gets ``seed + i``). To spread
+it keeps), seeded distinctly through ``set_seed(seed)`` (independent per-instance seeds spawned from ``seed``). To spread
 instances over processes, put ``make_env`` in a :class:`~torchrl.envs.ParallelEnv` yourself.
 
 Notes:
@@ -215,7 +215,7 @@ def make_env(
             ``"mpe/simple_tag_v3"``, ``"mamujoco/Walker2d-2x3"`` or ``"mamujoco/Reacher-2x1"``.
         num_envs: number of environments (the batch size).
         device: the env's device.
-        seed: the seed (``set_seed``); mpe2/MaMuJoCo instance ``i`` gets ``seed + i``.
+        seed: the seed (``set_seed``); mpe2/MaMuJoCo instances get independent seeds spawned from it.
         **task_kwargs: passed to the scenario (``n_agents`` for balance, ``N`` for spread,
             ``num_adversaries``/``num_good``/``num_obstacles`` for tag, ``action_smoothing`` for
             MaMuJoCo, ...); ``max_steps`` (alias
