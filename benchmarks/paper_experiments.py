@@ -8,7 +8,9 @@ python benchmarks/paper_experiments.py --summary                # results/paper/
 
 Experiments (``torchrl_delay.experiments.sweeps.EXPERIMENTS``): ``a_fixed_delay`` (fixed delay 0..12),
 ``b_random_loss`` (uniform [3, 9] / [6, 12], 10 % / 30 % bursty loss at delay 6), ``c_noise`` (0 / 10 /
-20 % observation noise at delays 6 and 12). Defaults as in the paper: the task config's seeds and
+20 % observation noise at delays 6 and 12), ``d_horizon`` (MPE: the prediction-horizon / history-window
+analysis at delays 6 and 12, RDC's ρ beside). By default a task runs the experiments the paper ran on
+it (``d_horizon`` on MPE only). Defaults as in the paper: the task config's seeds and
 episodes (8 seeds x 50 episodes). Each experiment writes ``<out>/<task>/<experiment>/`` with the
 runner's ``results.csv``, ``settings.json`` (the exact config), ``table.md`` and a PNG, and a
 ``command.txt`` with the command line that made it.
@@ -25,7 +27,13 @@ import torch
 import yaml
 
 from torchrl_delay.experiments.backends import BACKENDS
-from torchrl_delay.experiments.sweeps import EXPERIMENTS, experiment_config, summary_table
+from torchrl_delay.experiments.sweeps import (
+    EXPERIMENTS,
+    default_experiments,
+    experiment_config,
+    horizon_table,
+    summary_table,
+)
 
 
 def main() -> None:
@@ -35,8 +43,9 @@ def main() -> None:
     parser.add_argument("--task-config", help="configs/paper/<task>.yaml")
     parser.add_argument(
         "--experiments",
-        default=",".join(sorted(EXPERIMENTS)),
-        help=f"comma-separated, from {','.join(sorted(EXPERIMENTS))} (default all)",
+        default=None,
+        help=f"comma-separated, from {','.join(sorted(EXPERIMENTS))} (default: those the paper ran "
+        "on the task)",
     )
     parser.add_argument("--out", default="results/paper")
     parser.add_argument("--summary", action="store_true", help="only write <out>/summary.md")
@@ -65,7 +74,11 @@ def main() -> None:
             if getattr(args, key) is not None:
                 overrides[key] = getattr(args, key)
         command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
-        names = [n for n in args.experiments.split(",") if n]
+        names = (
+            [n for n in args.experiments.split(",") if n]
+            if args.experiments
+            else default_experiments(task_config["task"])
+        )
         unknown = sorted(set(names) - set(EXPERIMENTS))
         if unknown:
             parser.error(f"unknown experiments {unknown}; choose from {sorted(EXPERIMENTS)}")
@@ -77,13 +90,17 @@ def main() -> None:
             print(f"\n=== {task_config['task']}: {name} -> {config['out_dir']}")
             run_experiment(config)
     text = summary_table(args.out)
-    print("\n" + text)
+    horizons = horizon_table(args.out)
+    print("\n" + text + "\n\n" + horizons)
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "summary.md"), "w") as f:
         f.write(
             "Recovery ratio ρ = (R − R_stale)/(R_undelayed − R_stale) from each task's "
             "`a_fixed_delay/results.csv` (`python benchmarks/paper_experiments.py --summary`); "
-            "– where the delay's cost is within the undelayed std over seeds.\n\n" + text + "\n"
+            "– where the delay's cost is within the undelayed std over seeds.\n\n" + text + "\n\n"
+            "History window (`d_horizon`, MPE): ρ of GRU–Kalman when at most h steps are predicted "
+            "past the newest packet (h = ∞ is the full method); RDC's ρ from its published returns "
+            "(best compensator, window k = 9).\n\n" + horizons + "\n"
         )
 
 

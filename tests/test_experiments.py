@@ -330,3 +330,82 @@ def test_paper_sweep_summary_recovery_ratios(tmp_path):
     config = experiment_config({"task": "t/x", "seeds": [0]}, "c_noise", "out", seeds=[3])
     assert config["seeds"] == [3] and "kinematic" not in config["methods"]
     assert config["out_dir"] == "out/t_x/c_noise"
+
+
+def test_parse_method_and_horizon_errors():
+    from torchrl_delay.experiments.settings import parse_method
+
+    assert parse_method("gru_kalman").horizon is None
+    m = parse_method("kinematic:h=0")
+    assert (m.base, m.horizon, m.name) == ("kinematic", 0, "kinematic:h=0")
+    for bad, match in [
+        ("gru", "unknown method"),
+        ("gru_kalman:k=3", "only option is h="),
+        ("gru_kalman:h=-1", "only option is h="),
+        ("stale:h=2", "no filter"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            parse_method(bad)
+    with pytest.raises(ValueError, match="unknown method"):
+        run_experiment({"methods": ["stale", "gru-kalman"], "progress": False})
+
+
+@pytest.mark.skipif(not os.path.exists(POLICY), reason="needs the shipped balance policy")
+def test_runner_horizon_zero_and_full_bracket_the_horizons(tmp_path):
+    """``h=0`` shows the newest packet's filtered state; at ``h >= d`` it is the full method."""
+    config = {
+        "task": "vmas/balance",
+        "policy": POLICY,
+        "world_model": WORLD_MODEL,
+        "methods": ["stale", "gru_kalman:h=0", "gru_kalman:h=4", "gru_kalman"],
+        "settings": ["fixed:4"],
+        "seeds": [0],
+        "episodes": 4,
+        "max_steps": 30,
+        "out_dir": str(tmp_path),
+        "progress": False,
+    }
+    r = {row["method"]: row["mean_return"] for row in run_experiment(config)}
+    assert r["gru_kalman:h=4"] == r["gru_kalman"]
+    assert r["gru_kalman:h=0"] != r["gru_kalman"]
+    with open(tmp_path / "table.md") as f:
+        assert "gru_kalman:h=0" in f.read()
+
+
+def test_horizon_table_gives_rho_per_horizon_and_rdc_beside(tmp_path):
+    from torchrl_delay.experiments.sweeps import HORIZONS, default_experiments, horizon_table
+
+    assert "d_horizon" in default_experiments("mpe/simple_tag_v3")
+    assert "d_horizon" not in default_experiments("vmas/balance")
+    rows = [
+        {"task": "mpe/simple_tag_v3", "method": "undelayed", "setting": "none", "mean_return": "10"}
+    ]
+    for d in (6, 12):
+        rows.append(
+            {
+                "task": "mpe/simple_tag_v3",
+                "method": "stale",
+                "setting": f"fixed:{d}",
+                "mean_return": "2",
+            }
+        )
+        for i, h in enumerate(HORIZONS):
+            name = "gru_kalman" if h is None else f"gru_kalman:h={h}"
+            rows.append(
+                {
+                    "task": "mpe/simple_tag_v3",
+                    "method": name,
+                    "setting": f"fixed:{d}",
+                    "mean_return": str(2 + i),
+                }
+            )
+    folder = tmp_path / "mpe_simple_tag_v3" / "d_horizon"
+    folder.mkdir(parents=True)
+    with open(folder / "results.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    table = horizon_table(str(tmp_path))
+    expected = " | ".join(f"{i / 8:.2f}" for i in range(len(HORIZONS)))
+    rdc6 = (182.9 - 84.5) / (213.4 - 84.5)
+    assert f"| mpe/simple_tag_v3 | 6 | {expected} | {rdc6:.2f} |" in table

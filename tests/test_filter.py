@@ -418,3 +418,67 @@ def test_one_model_per_group():
     assert isinstance(f.model_of(G), ZeroOrderHold)
     with pytest.raises(KeyError, match="No transition model for groups"):
         BeliefFilter(two, {"team": ZeroOrderHold()}, process_noise=0.1)
+
+
+@pytest.mark.parametrize("horizon", [0, 2])
+def test_horizon_caps_the_prediction_at_newest_packet_plus_horizon(horizon):
+    """With ``horizon=H`` the shown estimate is the from-scratch reference at stamp
+    ``min(t, newest + H)``, and the last one is held once that stamp has left the ring."""
+    model = DampedKinematic(0.7)
+    channel = DelayChannel(LAYOUT, UniformDelay(0, 5), BernoulliLoss(0.7), max_delay=5, seed=3)
+    env = filtered_env(channel, model, batch=2, process_noise=0.02, horizon=horizon)
+    td = rollout(env, 40)
+    pk = td["next", "agents", "packets"]
+    B, T = td.shape
+    M = pk["mask"].shape[-2]
+    est = G.to_absolute(td["next", "agents", "observation"])
+    var = td["next", "agents", "belief_var"]
+    q = torch.full((2,), 0.02)
+    r, cap = 0.4 * q, 100.0 * q
+    capped = held = 0
+    for b in range(B):
+        for a in range(2):
+            for k in (0, 1):
+                feats = BLOCK_FEATURES[k]
+                d = len(feats)
+                received = {0: td["agents", "packets"][b, 0, a]["value"][M - 1, feats]}
+                last = None
+                for i in range(T):
+                    t = int(td["next", "agents", "step"][b, i, a, 0])
+                    for m in range(M):
+                        if pk["mask"][b, i, a, m, k]:
+                            received[t - (M - 1) + m] = pk["value"][b, i, a, m, feats]
+                    stamp = min(t, max(received) + horizon)
+                    if t - stamp > M:  # left the ring (M + 1 stamps): the last shown is held
+                        x, P = last
+                        held += 1
+                    else:
+                        x, P = reference_filter(
+                            received, stamp, model, k, q[:d], r[:d], cap[:d], "kalman"
+                        )
+                        capped += stamp < t
+                    last = (x, P)
+                    assert est[b, i, a, feats].tolist() == pytest.approx(x.tolist(), abs=1e-5)
+                    assert var[b, i, a, feats].tolist() == pytest.approx(P.tolist(), abs=1e-5)
+    assert capped > 50 and held > 0
+
+
+def test_horizon_lags_a_constant_velocity_estimate_by_delay_minus_horizon():
+    def errors(horizon):
+        channel = DelayChannel(LAYOUT, FixedDelay(4), max_delay=4)
+        env = filtered_env(
+            channel,
+            DampedKinematic(1.0),
+            process_noise=0.01,
+            measurement_ratio=0.0,
+            horizon=horizon,
+        )
+        return rollout(env, 20)["next", "agents", "belief_error"][:, 6:]
+
+    unit = errors(3)  # one step behind: minus one step of motion
+    assert (unit != 0).any()
+    for h in (0, 1, 2):
+        assert torch.equal(errors(h), (4 - h) * unit)
+    assert (errors(4) == 0).all() and (errors(None) == 0).all()
+    with pytest.raises(ValueError, match="horizon"):
+        BeliefFilter(LAYOUT, ZeroOrderHold(), process_noise=0.1, horizon=-1)

@@ -54,7 +54,7 @@ from torchrl_delay.channel import DelayChannel, ObservationNoise
 from torchrl_delay.envs import make_env, task_layout
 from torchrl_delay.experiments.backends import BACKENDS, map_jobs
 from torchrl_delay.experiments.evaluate import returns_from_rollout
-from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_setting
+from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_method, parse_setting
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, one_step_error
 
 __all__ = ["default_config", "run_experiment"]
@@ -129,6 +129,8 @@ class _Context:
         }
 
     def transforms(self, method: str, setting: DelaySetting) -> list:
+        spec = parse_method(method)
+        method, horizon = spec.base, spec.horizon
         if method == "undelayed":
             return [DelayChannel(self.layout, emit_packets=False)]
         out = []
@@ -142,10 +144,14 @@ class _Context:
             )
         )
         if method == "kinematic":
-            out.append(BeliefFilter(self.layout, self.kinematic, process_noise=self.q_kinematic))
+            out.append(
+                BeliefFilter(
+                    self.layout, self.kinematic, process_noise=self.q_kinematic, horizon=horizon
+                )
+            )
         elif method in ("gru_alone", "gru_kalman"):
             mode = "standalone" if method == "gru_alone" else "kalman"
-            out.append(BeliefFilter(self.layout, self.world_model, mode=mode))
+            out.append(BeliefFilter(self.layout, self.world_model, mode=mode, horizon=horizon))
         elif method != "stale":
             raise ValueError(f"unknown method {method!r}; choose from {METHODS}.")
         return out
@@ -272,9 +278,8 @@ def run_experiment(config: dict) -> list[dict]:
     on every backend, and scalars are logged in that order once all jobs are done.
     """
     config = {**default_config(), **config}
-    unknown = set(config["methods"]) - set(METHODS)
-    if unknown:
-        raise ValueError(f"unknown methods {sorted(unknown)}; choose from {METHODS}.")
+    for method in config["methods"]:
+        parse_method(method)  # a clear error for a bad name, before any job runs
     if config["backend"] not in BACKENDS:
         raise ValueError(f"unknown backend {config['backend']!r}; choose from {BACKENDS}.")
     if any(m.startswith("gru") for m in config["methods"]):  # fail here, not in every worker

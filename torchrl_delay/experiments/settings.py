@@ -7,7 +7,9 @@ range), ``"rdc:6:12"`` (RDC's receiver-side uniform mode), ``"poisson:4"``, ``"f
 
 A *method* is one of :data:`METHODS`: ``undelayed`` (the ceiling: no delay, no loss, no noise),
 ``stale`` (delay-unaware), ``kinematic`` (damped first-order kinematic Kalman), ``gru_alone`` (the GRU
-rolled out open-loop from each packet) and ``gru_kalman`` (the paper's method).
+rolled out open-loop from each packet) and ``gru_kalman`` (the paper's method). A filtering method may
+carry a prediction horizon, ``"gru_kalman:h=3"`` (at most 3 steps predicted past the newest packet:
+:class:`~torchrl_delay.filtering.BeliefFilter`'s ``horizon``), parsed by :func:`parse_method`.
 
 Example:
     >>> s = parse_setting("uniform:3:9+ge:0.3:4")
@@ -16,6 +18,8 @@ Example:
     >>> delay, loss = s.channel_models()
     >>> type(delay).__name__, round(loss.loss_rate(), 3)
     ('UniformDelay', 0.3)
+    >>> parse_method("gru_kalman:h=3")
+    MethodSpec(name='gru_kalman:h=3', base='gru_kalman', horizon=3)
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from torchrl_delay.channel.models import (
     UniformDelay,
 )
 
-__all__ = ["METHODS", "DelaySetting", "parse_setting"]
+__all__ = ["METHODS", "DelaySetting", "MethodSpec", "parse_method", "parse_setting"]
 
 METHODS = ("undelayed", "stale", "kinematic", "gru_alone", "gru_kalman")
 
@@ -119,3 +123,34 @@ def parse_setting(spec: str) -> DelaySetting:
     setting = DelaySetting(spec, delay, loss, noise)
     setting.channel_models()  # validate the numbers now
     return setting
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A method by name: one of :data:`METHODS`, optionally with a prediction ``horizon``."""
+
+    name: str
+    base: str
+    horizon: int | None = None
+
+
+_FILTERING = ("kinematic", "gru_alone", "gru_kalman")
+
+
+def parse_method(spec: str) -> MethodSpec:
+    """Parse ``"<method>"`` or ``"<filtering method>:h=<horizon>"``; errors say what is accepted."""
+    base, *opts = spec.strip().split(":")
+    if base not in METHODS:
+        raise ValueError(f"unknown method {spec!r}; choose from {METHODS}.")
+    horizon = None
+    for opt in opts:
+        key, _, value = opt.partition("=")
+        if key != "h" or not value.isdigit():
+            raise ValueError(
+                f"method {spec!r}: unknown option {opt!r}; the only option is h=<horizon>, an "
+                "integer >= 0 (e.g. 'gru_kalman:h=3')."
+            )
+        if base not in _FILTERING:
+            raise ValueError(f"method {spec!r}: {base!r} has no filter, so no horizon.")
+        horizon = int(value)
+    return MethodSpec(spec.strip(), base, horizon)

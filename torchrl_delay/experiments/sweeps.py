@@ -13,7 +13,16 @@ experiment             settings                                                 
                                                                                            stale, GRU
                                                                                            alone, GRU–
                                                                                            Kalman
+``d_horizon``          fixed 6 and 12; GRU–Kalman with prediction horizon h = 0, 1, 2, 3,   undelayed,
+                       4, 6, 9 and unbounded (MPE tasks: the history-window analysis)      stale, GRU–
+                                                                                           Kalman (h)
 =====================  ==================================================================  ===========
+
+``d_horizon``'s "window" is the filter's prediction horizon (``BeliefFilter(horizon=h)``: at most ``h``
+steps extrapolated past the newest packet), the execution-time counterpart of RDC's history window
+``k`` (how many past delayed observations its compensator reads); :func:`horizon_table` shows ρ per
+``h`` with RDC's published ρ (its window ``k = 9``) beside. :data:`PAPER_SCOPE` names the experiments
+the paper ran on a subset of tasks only (``d_horizon``: MPE).
 
 Outputs go to ``<out_root>/<task slug>/<experiment>/`` (the runner's CSV, JSON, Markdown, PNG).
 :func:`summary_table` reads every ``a_fixed_delay/results.csv`` below ``out_root`` and gives, per
@@ -23,6 +32,8 @@ within the undelayed std over seeds are left out of the mean, as in the runner's
 
 Example:
     >>> sorted(EXPERIMENTS)
+    ['a_fixed_delay', 'b_random_loss', 'c_noise', 'd_horizon']
+    >>> default_experiments("vmas/balance")
     ['a_fixed_delay', 'b_random_loss', 'c_noise']
     >>> experiment_config({"task": "vmas/balance"}, "c_noise", "results/paper")["out_dir"]
     'results/paper/vmas_balance/c_noise'
@@ -36,7 +47,17 @@ import os
 import statistics
 from pathlib import Path
 
-__all__ = ["EXPERIMENTS", "experiment_config", "recovery_by_delay", "summary_table"]
+__all__ = [
+    "EXPERIMENTS",
+    "HORIZONS",
+    "PAPER_SCOPE",
+    "RDC_MPE",
+    "default_experiments",
+    "experiment_config",
+    "horizon_table",
+    "recovery_by_delay",
+    "summary_table",
+]
 
 _ALL = ["undelayed", "stale", "kinematic", "gru_alone", "gru_kalman"]
 
@@ -58,6 +79,41 @@ EXPERIMENTS: dict[str, dict] = {
         "methods": ["undelayed", "stale", "gru_alone", "gru_kalman"],
     },
 }
+
+#: Prediction horizons of ``d_horizon`` (``None``: unbounded, the full method).
+HORIZONS: tuple[int | None, ...] = (0, 1, 2, 3, 4, 6, 9, None)
+EXPERIMENTS["d_horizon"] = {
+    "settings": ["fixed:6", "fixed:12"],
+    "methods": ["undelayed", "stale"]
+    + [f"gru_kalman:h={h}" if h is not None else "gru_kalman" for h in HORIZONS],
+}
+
+#: Experiments run on some tasks only (task-name prefixes); the others run on every task.
+PAPER_SCOPE: dict[str, tuple[str, ...]] = {"d_horizon": ("mpe/",)}
+
+#: RDC's published MPE returns (FT-QMIX; ../shared/references.md): undelayed, delay-unaware ("Oracle")
+#: and best compensator (Echo+DR+H+KD, history window k = 9) at fixed delays 6 and 12.
+RDC_MPE: dict[str, dict] = {
+    "mpe/simple_tag_v3": {
+        "undelayed": 213.4,
+        "stale": {6: 84.5, 12: 66.1},
+        "best": {6: 182.9, 12: 160.5},
+    },
+    "mpe/simple_spread_v3": {
+        "undelayed": -33.1,
+        "stale": {6: -48.8, 12: -67.2},
+        "best": {6: -32.3, 12: -33.2},
+    },
+}
+
+
+def default_experiments(task: str) -> list[str]:
+    """The experiments the paper ran on ``task`` (all but those :data:`PAPER_SCOPE` keeps elsewhere)."""
+    return [
+        name
+        for name in sorted(EXPERIMENTS)
+        if name not in PAPER_SCOPE or task.startswith(PAPER_SCOPE[name])
+    ]
 
 
 def experiment_config(task_config: dict, experiment: str, out_root: str, **overrides) -> dict:
@@ -133,4 +189,37 @@ def summary_table(out_root: str) -> str:
                 f"{_fmt(statistics.fmean(mean) if mean else math.nan)}"
             )
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _rdc_recovery(task: str, d: int) -> float:
+    ref = RDC_MPE.get(task)
+    if ref is None:
+        return math.nan
+    stale = ref["stale"][d]
+    return (ref["best"][d] - stale) / (ref["undelayed"] - stale)
+
+
+def horizon_table(out_root: str) -> str:
+    """Markdown: per MPE task and delay, ρ of GRU–Kalman at each prediction horizon (``d_horizon``),
+    with RDC's published ρ (window k = 9) beside."""
+    names = ["h=∞" if h is None else f"h={h}" for h in HORIZONS]
+    lines = [
+        "| task | delay | " + " | ".join(f"ρ {n}" for n in names) + " | RDC ρ (k = 9) |",
+        "|---|---|" + "---|" * (len(names) + 1),
+    ]
+    for path in sorted(Path(out_root).glob("*/d_horizon/results.csv")):
+        rows = _rows(path)
+        rho = recovery_by_delay(rows)
+        task = rows[0]["task"] if rows else path.parts[-3]
+        for d in (6, 12):
+            cells = [
+                _fmt(
+                    rho.get("gru_kalman" if h is None else f"gru_kalman:h={h}", {}).get(d, math.nan)
+                )
+                for h in HORIZONS
+            ]
+            lines.append(
+                f"| {task} | {d} | " + " | ".join(cells) + f" | {_fmt(_rdc_recovery(task, d))} |"
+            )
     return "\n".join(lines)

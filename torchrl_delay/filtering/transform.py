@@ -87,6 +87,19 @@ previous state. Consequences:
   chain to the packet at its stamp and carries the offset to now through the frozen maps;
 * during an outage the chain is extended open-loop by one model step per control step (as exact).
 
+Prediction horizon
+------------------
+``horizon=H`` caps the open-loop prediction: the estimate shown for step ``t`` is the trajectory entry
+at stamp ``min(t, s + H)``, ``s`` the stamp of the newest packet used, i.e. at most ``H`` steps
+predicted past the newest information; when that stamp has left the trajectory ring (an outage longer
+than ``M - H`` steps) the last capped estimate is held. ``H = 0`` shows the filtered state at the newest
+packet (a Kalman-smoothed stale view); ``H >= max_delay`` with no loss is the full method. The filter
+itself runs unchanged (it keeps predicting to now: the next packet is fused against the right stamp);
+only what the policy sees is capped. *Decision*: this is the method's "history window" in the sense
+that matters at execution time (how far the model must extrapolate), the counterpart of RDC's window
+``k`` of past delayed observations; the GRU's own input history is unbounded (its hidden state
+carries the episode). ``benchmarks/paper_experiments.py --experiments d_horizon`` sweeps it.
+
 Optional outputs, beside the observation: ``belief_var`` ``[..., C]`` (the diagonal covariance),
 ``belief_age`` ``[..., K]`` (steps since the newest packet used), ``belief_error`` ``[..., C]`` (estimate
 minus truth in absolute coordinates; metrics only, never for the policy).
@@ -190,6 +203,8 @@ class _FilterState:
             s, dtype=torch.long, device=device
         )  # stamp of the newest packet used
         self.ring = 0  # slot of the current stamp
+        self.t = torch.zeros(s, dtype=torch.long, device=device)  # current stamp of each stream
+        self.held: tuple[torch.Tensor, torch.Tensor] | None = None  # horizon: last shown (x, P)
         self.shape = (n, a, k)
         self.skipped = 0  # packets with NaN/inf values
         self.model_steps = 0  # stream-steps of the transition model (the GRU's work)
@@ -215,6 +230,8 @@ class BeliefFilter(Transform):
             ``"propagated"`` (one prediction chain, corrections carried to now through each step's
             frozen Jacobian: one model step per stream and control step); see the module docstring.
         covariance_cap: ``P ≤ covariance_cap · Q``.
+        horizon: show at most ``horizon`` steps of prediction past the newest packet (``None``: to
+            now); see "Prediction horizon" in the module docstring.
         outputs: optional extra entries: ``"variance"``, ``"age"``, ``"error"``.
         keys: the channel's key names (:class:`~torchrl_delay.channel.ChannelKeys`).
 
@@ -244,6 +261,7 @@ class BeliefFilter(Transform):
         mode: Literal["kalman", "standalone"] = "kalman",
         rollout: Literal["exact", "propagated"] = "exact",
         covariance_cap: float = 100.0,
+        horizon: int | None = None,
         outputs: Sequence[Output] = (),
         keys: ChannelKeys | None = None,
     ) -> None:
@@ -257,6 +275,9 @@ class BeliefFilter(Transform):
             raise ValueError(f"rollout must be 'exact' or 'propagated', got {rollout!r}.")
         if measurement_ratio < 0 or covariance_cap <= 0:
             raise ValueError("measurement_ratio must be >= 0 and covariance_cap > 0.")
+        if horizon is not None and (int(horizon) != horizon or horizon < 0):
+            raise ValueError(f"horizon must be None or an integer >= 0, got {horizon!r}.")
+        self.horizon = None if horizon is None else int(horizon)
         bad = set(outputs) - {"variance", "age", "error"}
         if bad:
             raise ValueError(
@@ -403,6 +424,7 @@ class BeliefFilter(Transform):
             st.h[p] = torch.where(s1, h0, st.h[p])
             st.zmask &= ~smask.view(1, -1)
             st.newest = st.newest.masked_fill(smask, 0)
+            st.t = st.t.masked_fill(smask, 0)
             self._write(g, st, tensordict_reset, n, a)
         return tensordict_reset
 
@@ -558,6 +580,7 @@ class BeliefFilter(Transform):
         pos = c["pos"].view(m, 1)  # window positions
         ks = a * st.shape[2]
         t_s = t.repeat_interleave(ks)  # [S] episode step of each stream
+        st.t = t_s
         # newest and oldest new packet per stream, as uint8 maxima over the window (a reduction over
         # the leading dim vectorises; argmax over it is ~10x slower at 6k streams)
         z8 = zmask.view(torch.uint8)
@@ -693,8 +716,8 @@ class BeliefFilter(Transform):
     # ------------------------------------------------------------------ outputs
     def _write(self, g: GroupLayout, st: _FilterState, td: TensorDictBase, n: int, a: int) -> None:
         streams = self._streams[g.group]
-        p = st.ring
-        est = streams.to_comm(st.x[p].view(n, a, streams.k, streams.d))  # [N, A, C]
+        x_shown, P_shown = self._shown(st)
+        est = streams.to_comm(x_shown.view(n, a, streams.k, streams.d))  # [N, A, C]
         if streams.circular:  # back to the observed range [0, period)
             per = g.comm_period.to(est.device, est.dtype)
             est = torch.where(per > 0, torch.remainder(est, torch.where(per > 0, per, 1.0)), est)
@@ -704,7 +727,7 @@ class BeliefFilter(Transform):
         view = g.from_absolute(est.to(obs.dtype), flat_obs).reshape(*lead, obs.shape[-1])
         td.set(g.obs_key, view)
         if "variance" in self.outputs:
-            var = streams.to_comm(st.P[p].view(n, a, streams.k, streams.d))
+            var = streams.to_comm(P_shown.view(n, a, streams.k, streams.d))
             td.set(g.key("belief_var"), var.reshape(*lead, -1))
         if "age" in self.outputs:
             t = td.get(g.key(self.keys.step)).reshape(n, a)[:, :1]
@@ -714,6 +737,25 @@ class BeliefFilter(Transform):
             truth = td.get(g.key(self.keys.true_observation)).reshape(n, a, -1)
             err = g.wrap_difference(est - g.to_absolute(truth))
             td.set(g.key("belief_error"), err.reshape(*lead, -1))
+
+    def _shown(self, st: _FilterState) -> tuple[torch.Tensor, torch.Tensor]:
+        """The estimate and covariance ``[S, D]`` shown now: the current stamp's, or with a
+        ``horizon`` the entry at ``min(t, newest + horizon)`` (held once it has left the ring)."""
+        p = st.ring
+        if self.horizon is None:
+            return st.x[p], st.P[p]
+        r, s_all, d = st.x.shape
+        lag = (st.t - st.newest - self.horizon).clamp_min(0)  # steps behind now, [S]
+        slot = (p - lag.clamp_max(r - 1)) % r
+        index = slot.view(1, s_all, 1).expand(1, s_all, d)
+        x = st.x.gather(0, index).squeeze(0)
+        P = st.P.gather(0, index).squeeze(0)
+        if st.held is not None and st.held[0].shape == x.shape:
+            inside = (lag < r).view(-1, 1)
+            x = torch.where(inside, x, st.held[0])
+            P = torch.where(inside, P, st.held[1])
+        st.held = (x, P)
+        return x, P
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         raise RuntimeError(

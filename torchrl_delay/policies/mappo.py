@@ -23,7 +23,10 @@ Config keys (defaults in :data:`DEFAULT_CONFIG`): ``task``, ``name``, ``seed``, 
 :func:`~torchrl_delay.envs.make_env`, e.g. ``max_steps``), ``group``, ``num_envs``,
 ``frames_per_batch``, ``total_frames``, ``num_epochs``, ``minibatch_size``, ``lr``, ``max_grad_norm``,
 ``gamma``, ``lmbda``, ``clip_epsilon``, ``entropy_coeff``, ``critic_coeff``, ``loss_critic_type``,
-``normalize_advantage``, ``actor``/``critic`` (``num_cells``, ``activation``), ``eval_every``,
+``normalize_advantage``, ``reward_scale`` (the losses see ``reward * reward_scale``: keeps value
+targets near unit scale for long-horizon tasks such as Walker2d, whose discounted returns are about
+300; logged episode rewards stay unscaled), ``lr_anneal`` (linear decay of the learning rate to 0 over
+``total_frames``), ``actor``/``critic`` (``num_cells``, ``activation``), ``eval_every``,
 ``eval_episodes`` (model selection), ``final_eval_episodes`` (the shipped number, on held-out seeds),
 ``eval_seed``.
 """
@@ -96,6 +99,8 @@ DEFAULT_CONFIG: dict = {
     "critic_coeff": 1.0,
     "loss_critic_type": "smooth_l1",
     "normalize_advantage": False,
+    "reward_scale": 1.0,
+    "lr_anneal": False,
     "actor": {"num_cells": [256, 256], "activation": "tanh"},
     "critic": {"num_cells": [256, 256], "activation": "tanh"},
     "eval_every": 5,
@@ -384,6 +389,10 @@ def compute_advantage(loss: ClipPPOLoss | MultiGroupPPOLoss, batch) -> None:
             )
 
 
+def _as_tuple(key) -> tuple:
+    return (key,) if isinstance(key, str) else tuple(key)
+
+
 def ppo_update(
     loss: ClipPPOLoss | MultiGroupPPOLoss,
     optim: torch.optim.Optimizer,
@@ -396,6 +405,11 @@ def ppo_update(
     Returns the loss terms averaged over the minibatches.
     """
     config = merge_config(config)
+    scale = float(config["reward_scale"])
+    if scale != 1.0:
+        losses = loss.losses.values() if isinstance(loss, MultiGroupPPOLoss) else [loss]
+        for key in {("next", *_as_tuple(lo.tensor_keys.reward)) for lo in losses}:
+            batch.set(key, batch.get(key) * scale)
     compute_advantage(loss, batch)
     flat = batch.reshape(-1)
     if rb is None:
@@ -632,6 +646,9 @@ def _train_mappo(config: dict, out_dir, resume, verbose: bool) -> dict:
         t0 = time.perf_counter()
         if config["obs_norm"]:
             update_observation_norms(loss, batch)
+        if config["lr_anneal"]:
+            for g in optim.param_groups:
+                g["lr"] = float(config["lr"]) * max(0.0, 1.0 - frames / int(config["total_frames"]))
         stats = ppo_update(loss, optim, batch, config, rb)
         collector.update_policy_weights_()
         t_train = time.perf_counter() - t0
