@@ -249,3 +249,22 @@ def test_multi_group_mappo_on_reacher_trains_and_reloads(tmp_path):
     loss = make_loss_module(config, env)
     critic = loss.losses["agent_0"].critic_network
     assert critic.in_keys == [("agent_0", "observation"), ("agent_1", "observation")]
+
+
+def test_reward_scale_scales_the_value_targets_not_the_logged_returns():
+    torch.manual_seed(0)
+    env = make_env(TASK, num_envs=4, seed=0, max_steps=10)
+    loss = make_loss_module(TINY, env)
+    with torch.no_grad(), set_composite_lp_aggregate(False):
+        td = env.rollout(10, loss.actor_network, break_when_any_done=False)
+    td = DoneTransform(in_keys=["done", "terminated"], reward_key=("agents", "reward"))(td)
+    loss.critic_network_params.apply(lambda p: p.data.zero_())  # V = 0: targets linear in reward
+    plain, scaled = td.clone(), td.clone()
+    for batch, scale in ((plain, 1.0), (scaled, 0.1)):
+        config = {**TINY, "num_epochs": 1, "reward_scale": scale}
+        ppo_update(loss, torch.optim.SGD(loss.parameters(), lr=0.0), batch, config)
+    reward = ("next", "agents", "reward")
+    torch.testing.assert_close(scaled[reward], 0.1 * td[reward])
+    target = "value_target"
+    assert plain[target].abs().max() > 0
+    torch.testing.assert_close(scaled[target], 0.1 * plain[target])
