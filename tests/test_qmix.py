@@ -210,3 +210,20 @@ def test_tag_policy_acts_for_the_adversaries_only(tmp_path):
         td = env.rollout(25, policy, break_when_any_done=False)
     assert td["adversary", "action"].shape == (3, 25, 3)
     assert env.full_action_spec["adversary", "action"].is_in(td[:, 0]["adversary", "action"])
+
+
+def test_potential_shaping_adds_gamma_phi_next_minus_phi():
+    from torchrl_delay.policies.qmix import distance_potential
+
+    env = make_env("mpe/simple_tag_v3", num_envs=3, seed=0, max_steps=6)
+    batch = env.rollout(6, break_when_any_done=False)
+    phi = distance_potential("mpe/simple_tag_v3", "adversary", "prey_pos", 0.5)
+    plain = team_transitions(batch, "adversary", 0.1)
+    shaped = team_transitions(batch, "adversary", 0.1, phi, gamma=0.9)
+    obs, nxt = batch["adversary", "observation"], batch["next", "adversary", "observation"]
+    dist = obs[..., 12:14].norm(dim=-1).mean(-1, keepdim=True)
+    dist_next = nxt[..., 12:14].norm(dim=-1).mean(-1, keepdim=True)
+    expected = plain["next", "reward"] + 0.9 * (-0.5 * dist_next) - (-0.5 * dist)
+    torch.testing.assert_close(shaped["next", "reward"], expected)
+    with pytest.raises(ValueError, match="not in"):
+        distance_potential("mpe/simple_tag_v3", "adversary", "prey", 0.5)

@@ -64,7 +64,8 @@ Config keys (defaults in :data:`DEFAULT_CONFIG`): ``task``, ``name``, ``seed``, 
 :func:`~torchrl_delay.envs.make_env`), ``group``, ``num_envs``, ``total_frames``, ``buffer_episodes``,
 ``batch_episodes``, ``updates_per_batch``, ``learning_starts_episodes``, ``lr``, ``max_grad_norm``,
 ``gamma``, ``value_estimator`` (``td0`` | ``td_lambda``), ``lmbda``, ``loss_function``, ``double_q``,
-``reward_scale``, ``eps_init``, ``eps_end``, ``eps_anneal_frames``, ``target_update``
+``reward_scale``, ``shaping`` (``None`` or ``{"block": name, "coeff": c}``: potential-based reward
+shaping, see :func:`team_transitions`), ``eps_init``, ``eps_end``, ``eps_anneal_frames``, ``target_update``
 (``hard`` | ``soft``), ``target_update_interval``, ``target_tau``, ``agent`` (``num_cells``,
 ``activation``, ``agent_id``), ``mixer`` (``embed_dim``), ``eval_every``, ``eval_episodes``,
 ``final_eval_episodes``, ``eval_seed``, ``num_threads``.
@@ -85,6 +86,7 @@ import copy
 import csv
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -113,6 +115,7 @@ __all__ = [
     "DoubleQMixerLoss",
     "build_actor",
     "build_exploration_policy",
+    "distance_potential",
     "epsilon_at",
     "evaluate_group_policy",
     "make_loss_module",
@@ -144,6 +147,7 @@ DEFAULT_CONFIG: dict = {
     "loss_function": "smooth_l1",
     "double_q": True,
     "reward_scale": 1.0,
+    "shaping": None,  # {"block": "prey_pos", "coeff": 0.1}: potential-based, training only
     "eps_init": 1.0,
     "eps_end": 0.05,
     "eps_anneal_frames": 300_000,
@@ -444,12 +448,20 @@ def make_loss_module(config: dict, env: EnvBase) -> QMixerLoss:
 
 
 def team_transitions(
-    batch: TensorDictBase, group: str, reward_scale: float = 1.0
+    batch: TensorDictBase,
+    group: str,
+    reward_scale: float = 1.0,
+    potential: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    gamma: float = 1.0,
 ) -> TensorDictBase:
     """What the replay buffer stores from a collected ``[N, T]`` batch: the loss inputs only.
 
     ``("next", "reward")`` is the team reward, ``reward_scale`` times the mean over the group's agents
-    of ``("next", group, "reward")``; the root ``done``/``terminated`` are the env's.
+    of ``("next", group, "reward")``; the root ``done``/``terminated`` are the env's. With a
+    ``potential`` Φ (group observations ``[..., A, F]`` → ``[..., 1]``) the reward gets the shaping
+    term ``γ Φ(s') − Φ(s)`` (``Φ(s') = 0`` where terminated): potential-based shaping (Ng, Harada and
+    Russell, 1999) leaves the optimal policies unchanged and only densifies the signal. It is a
+    training device: evaluations and shipped returns use the env's reward.
 
     Example:
         >>> from tensordict import TensorDict
@@ -464,6 +476,11 @@ def team_transitions(
     """
     keys = _keys(group)
     reward = batch.get(("next", *keys["reward"])).mean(-2) * reward_scale  # [N, T, 1]
+    if potential is not None:
+        phi = potential(batch.get(keys["obs"]))
+        phi_next = potential(batch.get(("next", *keys["obs"])))
+        phi_next = torch.where(batch.get(("next", "terminated")), 0.0, phi_next)
+        reward = reward + gamma * phi_next - phi
     out = batch.select(
         keys["obs"],
         keys["action"],
@@ -674,6 +691,12 @@ def _train_qmix(config: dict, out_dir, resume, verbose: bool) -> dict:
     learning_starts = max(int(config["learning_starts_episodes"]), int(config["batch_episodes"]))
     commit, dirty = _git_commit(Path(__file__).resolve().parent)
     dims = group_dims(env, group)
+    shaping = config["shaping"]
+    potential = (
+        None
+        if not shaping
+        else distance_potential(task, group, shaping["block"], float(shaping["coeff"]))
+    )
 
     def ship(eval_returns: torch.Tensor) -> None:
         save_policy(
@@ -723,7 +746,11 @@ def _train_qmix(config: dict, out_dir, resume, verbose: bool) -> dict:
     for batch in collector or ():
         t_collect = time.perf_counter() - t_last
         t0 = time.perf_counter()
-        rb.extend(team_transitions(batch, group, float(config["reward_scale"])))
+        rb.extend(
+            team_transitions(
+                batch, group, float(config["reward_scale"]), potential, float(config["gamma"])
+            )
+        )
         it += 1
         frames += batch.numel()
         stats = {"loss": float("nan"), "grad_norm": float("nan")}
@@ -840,3 +867,29 @@ def _train_qmix(config: dict, out_dir, resume, verbose: bool) -> dict:
         if verbose:
             print(f"summary: {summary}", flush=True)
     return summary
+
+
+def distance_potential(task: str, group: str, block: str, coeff: float):
+    """Φ(s) = −coeff × (mean over the group's agents of the distance to ``block``), a relative
+    position block of the task layout (e.g. ``"prey_pos"`` in ``simple_tag``): the potential of
+    :func:`team_transitions`.
+
+    Example:
+        >>> phi = distance_potential("mpe/simple_tag_v3", "adversary", "prey_pos", 0.1)
+        >>> obs = torch.zeros(3, 16); obs[:, 12] = 2.0  # every predator 2 from the prey
+        >>> phi(obs)
+        tensor([-0.2000])
+    """
+    from torchrl_delay.envs import task_layout
+
+    layout = task_layout(task)[group]
+    names = [b.name for b in layout.blocks]
+    if block not in names:
+        raise ValueError(f"shaping block {block!r} is not in {task!r} group {group!r}: {names}.")
+    features = torch.tensor(layout.blocks[names.index(block)].features)
+
+    def potential(obs: torch.Tensor) -> torch.Tensor:
+        rel = obs.index_select(-1, features.to(obs.device))
+        return -coeff * rel.norm(dim=-1).mean(-1, keepdim=True)
+
+    return potential
