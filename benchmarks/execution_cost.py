@@ -13,6 +13,10 @@ action, ``torch.set_num_threads(--threads)``; the machine and its load average a
   measured as the extra time of an ``env.step`` over the bare step (so the channel is included);
   beside it the same filter with ``rollout="propagated"`` (one GRU step per stream and control step,
   the delayed correction carried to now through the identity Jacobian), both ratios from one run.
+  The *GRU floor* replays each filter's model calls as bare ``nn.GRUCell`` layers (as in part b), and
+  the *bound* authors' / (channel + floor) is the best ratio any filter doing those GRU steps could
+  reach: with one stream per (receiver, block), the exact roll-out runs ``d`` steps on 15 streams
+  where the authors' loop runs ``d + 1`` steps on 3 full-observation filters.
 * **b** — VMAS ``balance`` (3 agents, 2 blocks of 6) at 1, 64, 1024 and 4096 envs, delay U[3, 9] with
   10 % Gilbert–Elliott loss (bursts of 3), ``max_delay`` 12: throughput (agent-steps/s) and overhead over
   the bare env step of the channel alone (with and without the ``packets`` output), + the damped
@@ -37,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import statistics
@@ -184,7 +189,19 @@ def mpe_case(delay: int, hidden: int, layers: int, steps: int, repeats: int, dev
         for name in ("channel+gru", "channel+gru_prop")
     }
     before = {name: (st.model_steps, st.stream_steps) for name, st in states.items()}
+    traces = {name: [] for name in states}
+    for name, trace in traces.items():
+        envs[name].transform[1].trace_model_batches = trace
     ms = interleaved_ms(fns, steps, repeats)
+    for name in traces:
+        envs[name].transform[1].trace_model_batches = None
+    # the compute floor: the same GRU steps on the same streams as bare nn.GRUCell layers
+    model = envs["channel+gru"].transform[1].model_of(task_layout(MPE)["agent"])
+    s_all = g.n_agents * g.n_blocks
+    floor = {
+        name: bare_cell_floor(model, trace, s_all, 3) / (steps * repeats)
+        for name, trace in traces.items()
+    }
     per_stream = {
         name: (st.model_steps - before[name][0]) / max(1, st.stream_steps - before[name][1])
         for name, st in states.items()
@@ -207,6 +224,13 @@ def mpe_case(delay: int, hidden: int, layers: int, steps: int, repeats: int, dev
         "gru_prop_filter_ms": ms["channel+gru_prop"] - ms["channel"],
         "ratio_authors_over_prop": ms["authors"] / prop if prop > 0 else float("inf"),
         "prop_model_steps_per_stream": per_stream["channel+gru_prop"],
+        "gru_floor_ms": floor["channel+gru"],
+        "gru_prop_floor_ms": floor["channel+gru_prop"],
+        # the best ratio any filter doing these GRU steps behind this channel could reach
+        "bound_authors_over_ours": ms["authors"]
+        / (ms["channel"] - ms["bare"] + floor["channel+gru"]),
+        "bound_authors_over_prop": ms["authors"]
+        / (ms["channel"] - ms["bare"] + floor["channel+gru_prop"]),
     }
 
 
@@ -347,18 +371,26 @@ def markdown(res: dict) -> str:
             "## a. One env, 3 agents, delay 6, GRU 3 x 128 (ms per control step)",
             "",
             "| rollout | authors' loop | channel | channel + GRU filter | GRU filter alone | ratio | "
-            "GRU steps/stream |",
-            "|---|---|---|---|---|---|---|",
+            "GRU steps/stream | GRU floor | bound |",
+            "|---|---|---|---|---|---|---|---|---|",
             f"| exact | {a['authors_ms']:.3f} | {a['channel_ms']:.3f} | {a['channel_gru_ms']:.3f} | "
             f"{a['gru_filter_ms']:.3f} | {a['ratio_authors_over_ours']:.1f}x | "
-            f"{a['model_steps_per_stream']:.2f} |",
+            f"{a['model_steps_per_stream']:.2f} | {a.get('gru_floor_ms', math.nan):.3f} | "
+            f"{a.get('bound_authors_over_ours', math.nan):.1f}x |",
         ]
         if "channel_gru_prop_ms" in a:
             lines.append(
                 f"| propagated | (same run) | {a['channel_ms']:.3f} | {a['channel_gru_prop_ms']:.3f} | "
                 f"{a['gru_prop_filter_ms']:.3f} | {a['ratio_authors_over_prop']:.1f}x | "
-                f"{a['prop_model_steps_per_stream']:.2f} |"
+                f"{a['prop_model_steps_per_stream']:.2f} | {a.get('gru_prop_floor_ms', math.nan):.3f} | "
+                f"{a.get('bound_authors_over_prop', math.nan):.1f}x |"
             )
+        lines += [
+            "",
+            "GRU floor: the same GRU steps on the same streams as bare `nn.GRUCell` layers (no filter "
+            "logic, head or normalisation); bound: authors' loop / (channel + GRU floor), the best "
+            "ratio any filter running these GRU steps behind this channel could reach.",
+        ]
     if "b" in res:
         lines += [
             "",

@@ -204,7 +204,16 @@ def test_benchmark_functions_run_untimed(tmp_path):
         assert set(sp) == {"fixed 6", "uniform [3, 9]", "uniform [3, 9] + 30 % loss"}
         authors = mod.AuthorsStyleFilter(3, 4, hidden=8, layers=2, delay=2)
         assert len(authors.step([torch.zeros(4)] * 3)) == 3
+        a = mod.mpe_case(3, hidden=8, layers=2, steps=2, repeats=1, device="cpu")
+        # exact: 3 GRU steps per stream at delay 3, propagated: 1; the floors replay them
+        assert a["model_steps_per_stream"] == 3.0 and a["prop_model_steps_per_stream"] == 1.0
+        assert a["gru_floor_ms"] > a["gru_prop_floor_ms"] > 0
+        assert a["bound_authors_over_prop"] > a["bound_authors_over_ours"] > 0
     text = mod.markdown(
-        {"machine": mod.machine(), "b": {"rows": [row], "steps_envs": 2, "steps_per_stream": sp}}
+        {
+            "machine": mod.machine(),
+            "a": a,
+            "b": {"rows": [row], "steps_envs": 2, "steps_per_stream": sp},
+        }
     )
-    assert "VMAS balance" in text
+    assert "VMAS balance" in text and "GRU floor" in text
