@@ -30,11 +30,17 @@ action, ``torch.set_num_threads(--threads)``; the machine and its load average a
   and with the GRU hidden size (32, 64, 128, 256, 3 layers, delay 6), with the authors'-style loop
   beside it.
 
+* **e** — issue 6's runtime experiment: on each of the six tasks, one environment with the task's
+  shipped world model(s) (``configs/paper/<task>.yaml``), fixed delay 6: ms per control step of the
+  channel + GRU–Kalman filter over the bare env step (exact and propagated roll-outs), against the
+  paper's reported ~7 ms per step at delay 6.
+
 Results go to ``results/benchmarks/execution_cost.json`` and ``.md``. Run::
 
     python benchmarks/execution_cost.py                 # everything (~10 min on 2 busy cores)
     python benchmarks/execution_cost.py --quick         # fewer steps and sizes (~2 min)
     python benchmarks/execution_cost.py --parts a,b --envs 1 1024
+    python benchmarks/execution_cost.py --parts e --out results/paper/runtime   # the six tasks
 """
 
 from __future__ import annotations
@@ -50,6 +56,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
+import yaml
 from torch import nn
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
@@ -61,12 +68,15 @@ from torchrl_delay.channel import (
     UniformDelay,
 )
 from torchrl_delay.envs import make_env, task_layout
+from torchrl_delay.experiments.runner import _load_world_models
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic
 from torchrl_delay.world_model import GRUWorldModel, load_world_model
 
 MPE = "mpe/simple_spread_v3"
 BALANCE = "vmas/balance"
-BALANCE_MODEL = Path(__file__).resolve().parents[1] / "results/world_models/vmas_balance.pt"
+ROOT = Path(__file__).resolve().parents[1]
+BALANCE_MODEL = ROOT / "results/world_models/vmas_balance.pt"
+PAPER_MS = 7.0  # the paper's filter cost per control step at delay 6
 
 
 # ----------------------------------------------------------------------------- the anchor
@@ -231,6 +241,44 @@ def mpe_case(delay: int, hidden: int, layers: int, steps: int, repeats: int, dev
         / (ms["channel"] - ms["bare"] + floor["channel+gru"]),
         "bound_authors_over_prop": ms["authors"]
         / (ms["channel"] - ms["bare"] + floor["channel+gru_prop"]),
+    }
+
+
+# ----------------------------------------------------------------------------- part e
+def task_runtime(task_config: Path, steps: int, repeats: int, device: str) -> dict:
+    """ms per control step of channel + GRU–Kalman (exact, propagated) over the bare step, delay 6."""
+    with open(task_config) as f:
+        cfg = yaml.safe_load(f)
+    task, layout = cfg["task"], task_layout(cfg["task"])
+    model = _load_world_models(cfg["world_model"], task, layout)
+    models = model if isinstance(model, dict) else {g.group: model for g in layout.groups}
+
+    def env(rollout=None):
+        base = make_env(task, seed=0, max_steps=10_000, device=device)
+        if rollout is None:
+            return base
+        return TransformedEnv(
+            base,
+            Compose(
+                DelayChannel(layout, FixedDelay(6)), BeliefFilter(layout, model, rollout=rollout)
+            ),
+        )
+
+    envs = {"bare": env(), "exact": env("exact"), "propagated": env("propagated")}
+    fns = {name: env_stepper(e) for name, e in envs.items()}
+    interleaved_ms(fns, 20, 1)  # warm-up
+    ms = interleaved_ms(fns, steps, repeats)
+    m0 = next(iter(models.values()))
+    return {
+        "task": task,
+        "streams": sum(
+            g.n_agents * g.n_blocks if g.n_agents else g.n_blocks for g in layout.groups
+        ),
+        "gru": f"{m0.num_layers} x {m0.hidden_size}",
+        "bare_ms": ms["bare"],
+        "exact_ms": ms["exact"] - ms["bare"],
+        "propagated_ms": ms["propagated"] - ms["bare"],
+        "paper_ms": PAPER_MS,
     }
 
 
@@ -442,6 +490,24 @@ def markdown(res: dict) -> str:
                 f"{r.get('channel_gru_prop_ms', float('nan')):.3f} | "
                 f"{r.get('ratio_authors_over_prop', float('nan')):.1f}x |"
             )
+    if "e" in res:
+        lines += [
+            "",
+            "## e. The six tasks: channel + GRU–Kalman filter per control step, 1 env, delay 6",
+            "",
+            f"Shipped world models (`configs/paper/<task>.yaml`); the paper reports about {PAPER_MS:.0f} ms "
+            "per step at delay 6.",
+            "",
+            "| task | streams | GRU | bare step ms | exact ms | propagated ms | paper / exact | "
+            "paper / propagated |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for r in res["e"]:
+            lines.append(
+                f"| {r['task']} | {r['streams']} | {r['gru']} | {r['bare_ms']:.2f} | "
+                f"{r['exact_ms']:.2f} | {r['propagated_ms']:.2f} | "
+                f"{r['paper_ms'] / r['exact_ms']:.1f}x | {r['paper_ms'] / r['propagated_ms']:.1f}x |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -449,7 +515,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--parts", default="a,b,c", help="comma-separated subset of a,b,c")
+    parser.add_argument("--parts", default="a,b,c", help="comma-separated subset of a,b,c,e")
     parser.add_argument("--quick", action="store_true", help="fewer steps, repeats and sizes")
     parser.add_argument("--envs", type=int, nargs="+", default=None, help="part b batch sizes")
     parser.add_argument("--steps", type=int, default=None, help="steps per repeat (part a, c)")
@@ -523,6 +589,15 @@ def main() -> None:
                     f"[c] max_delay {d:>2}, hidden {h:>3}: authors {r['authors_ms']:.3f} ms | "
                     f"ours {r['channel_gru_ms']:.3f} ms | ratio {r['ratio_authors_over_ours']:.1f}x | "
                     f"propagated {r['channel_gru_prop_ms']:.3f} ms ({r['ratio_authors_over_prop']:.1f}x)"
+                )
+        if "e" in parts:
+            res["e"] = []
+            for cfg in sorted((ROOT / "configs/paper").glob("*.yaml")):
+                r = task_runtime(cfg, max(20, steps // 2), repeats, args.device)
+                res["e"].append(r)
+                print(
+                    f"[e] {r['task']}: bare {r['bare_ms']:.2f} ms | exact +{r['exact_ms']:.2f} ms | "
+                    f"propagated +{r['propagated_ms']:.2f} ms (paper {PAPER_MS} ms)"
                 )
     res["machine"]["loadavg_end"] = os.getloadavg()
     out = Path(args.out)

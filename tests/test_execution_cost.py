@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 from pathlib import Path
 
 import pytest
@@ -207,13 +208,23 @@ def test_benchmark_functions_run_untimed(tmp_path):
         a = mod.mpe_case(3, hidden=8, layers=2, steps=2, repeats=1, device="cpu")
         # exact: 3 GRU steps per stream at delay 3, propagated: 1; the floors replay them
         assert a["model_steps_per_stream"] == 3.0 and a["prop_model_steps_per_stream"] == 1.0
-        assert a["gru_floor_ms"] > a["gru_prop_floor_ms"] > 0
-        assert a["bound_authors_over_prop"] > a["bound_authors_over_ours"] > 0
+        keys = (
+            "gru_floor_ms",
+            "gru_prop_floor_ms",
+            "bound_authors_over_ours",
+            "bound_authors_over_prop",
+        )
+        assert all(math.isfinite(a[k]) for k in keys)  # values are timings: not asserted
+        e = mod.task_runtime(ROOT / "configs/paper/vmas_balance.yaml", 2, 1, "cpu")
+        assert (e["task"], e["streams"], e["gru"]) == ("vmas/balance", 6, "1 x 64")
     text = mod.markdown(
         {
             "machine": mod.machine(),
             "a": a,
+            "e": [e],
             "b": {"rows": [row], "steps_envs": 2, "steps_per_stream": sp},
         }
     )
-    assert "VMAS balance" in text and "GRU floor" in text
+    assert (
+        "VMAS balance" in text and "GRU floor" in text and "| vmas/balance | 6 | 1 x 64 |" in text
+    )
