@@ -8,8 +8,9 @@ Usage::
     python benchmarks/train_policy.py --config configs/qmix_mpe_simple_spread_v3.yaml --out results/policies/
 
 The config's ``algorithm`` picks the trainer: ``mappo``
-(:func:`~torchrl_delay.policies.mappo.train_mappo`) or ``qmix``
-(:func:`~torchrl_delay.policies.qmix.train_qmix`).
+(:func:`~torchrl_delay.policies.mappo.train_mappo`), ``qmix``
+(:func:`~torchrl_delay.policies.qmix.train_qmix`) or ``chase`` (the scripted Tag predators: nothing
+to train, evaluated and shipped by :func:`~torchrl_delay.policies.heuristic.ship_chase_policy`).
 
 Writes ``<name>.pt`` + ``<name>.json`` (the best deterministic policy, re-evaluated on held-out seeds),
 ``<name>_curve.csv``/``.png``, ``<name>_logs/`` (torchrl CSVLogger) and ``<name>_train_state.pt``
@@ -24,7 +25,7 @@ import json
 import torch
 import yaml
 
-ALGORITHMS = ("mappo", "qmix")
+ALGORITHMS = ("mappo", "qmix", "chase")
 
 
 def main(argv=None) -> dict:
@@ -50,6 +51,12 @@ def main(argv=None) -> dict:
         raise SystemExit(f"Unknown algorithm {algorithm!r}; this script trains {ALGORITHMS}.")
     torch.set_num_threads(int(config.get("num_threads", 1)))
 
+    if algorithm == "chase":
+        from torchrl_delay.policies.heuristic import ship_chase_policy
+
+        summary = ship_chase_policy(config, args.out)
+        print(json.dumps(summary, indent=2, default=str))
+        return summary
     if algorithm == "qmix":
         from torchrl_delay.policies.qmix import train_qmix as train
     else:

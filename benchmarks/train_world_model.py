@@ -100,6 +100,12 @@ def main() -> None:
         "with several groups (MaMuJoCo Reacher) gets one checkpoint per group, <task>_<group>.pt",
     )
     parser.add_argument("--out", default="results/world_models/")
+    parser.add_argument(
+        "--name",
+        default=None,
+        help="file stem instead of <task> (e.g. mpe_simple_tag_v3_chase for a model of another "
+        "policy's rollouts); multi-group tasks append _<group>",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     policy = args.policy or ("heuristic" if args.task == "vmas/balance" else "random")
@@ -113,7 +119,7 @@ def main() -> None:
     layout = task_layout(args.task)
     groups = args.group or [g.group for g in layout.groups]
     for group in groups:
-        stem = args.task.replace("/", "_")
+        stem = args.name or args.task.replace("/", "_")
         name = stem if len(layout.groups) == 1 else f"{stem}_{group}"
         train_group(args, layout, group, policy, policy_name, out, name)
 

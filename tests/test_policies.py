@@ -268,3 +268,31 @@ def test_reward_scale_scales_the_value_targets_not_the_logged_returns():
     target = "value_target"
     assert plain[target].abs().max() > 0
     torch.testing.assert_close(scaled[target], 0.1 * plain[target])
+
+
+def test_chase_policy_ships_without_weights_loads_and_suffers_from_delay(tmp_path):
+    from torchrl_delay.experiments.evaluate import returns_from_rollout
+    from torchrl_delay.policies import MPEChasePolicy
+    from torchrl_delay.policies.heuristic import ship_chase_policy
+
+    tag = "mpe/simple_tag_v3"
+    config = {"task": tag, "name": "chase", "final_eval_episodes": 40, "eval_seed": 5}
+    summary = ship_chase_policy(config, tmp_path)
+    assert summary["eval_return_mean"] > 3 * summary["random"] + 2  # it catches the prey
+    assert torch.load(tmp_path / "chase.pt", weights_only=True) == {}
+    policy = load_policy(tmp_path / "chase.pt", task=tag)
+    env = make_env(tag, num_envs=4, seed=1, max_steps=5)
+    td = env.reset()
+    assert torch.equal(
+        policy(td.clone())["adversary", "action"], MPEChasePolicy()(td)["adversary", "action"]
+    )
+
+    def mean_return(delay):
+        env = TransformedEnv(
+            make_env(tag, num_envs=60, seed=3, max_steps=25),
+            DelayChannel(task_layout(tag), FixedDelay(delay), emit_packets=False),
+        )
+        td = env.rollout(25, policy, break_when_any_done=False)
+        return float(returns_from_rollout(td, task_layout(tag)).mean())
+
+    assert mean_return(12) < 0.7 * mean_return(0)  # it acts on the (delayed) prey blocks

@@ -7,12 +7,13 @@ from torchrl_delay.policies.checkpoint import (
     register_policy_builder,
     save_policy,
 )
-from torchrl_delay.policies.heuristic import VmasHeuristicPolicy
+from torchrl_delay.policies.heuristic import MPEChasePolicy, VmasHeuristicPolicy
 from torchrl_delay.policies.mappo import build_actor, build_critic, evaluate_policy, train_mappo
 from torchrl_delay.policies.qmix import build_actor as build_qmix_actor
 from torchrl_delay.policies.qmix import evaluate_group_policy, train_qmix
 
 __all__ = [
+    "MPEChasePolicy",
     "PolicyCheckpointError",
     "VmasHeuristicPolicy",
     "build_actor",

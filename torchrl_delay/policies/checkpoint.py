@@ -60,6 +60,7 @@ __all__ = [
 _BUILDERS: dict[str, str | Callable[[dict, EnvBase], TensorDictModule]] = {
     "mappo": "torchrl_delay.policies.mappo:build_actor",
     "qmix": "torchrl_delay.policies.qmix:build_actor",
+    "chase": "torchrl_delay.policies.heuristic:build_chase_policy",
 }
 
 _REQUIRED_META = ("task", "algorithm", "config")
