@@ -409,3 +409,12 @@ def test_horizon_table_gives_rho_per_horizon_and_rdc_beside(tmp_path):
     expected = " | ".join(f"{i / 8:.2f}" for i in range(len(HORIZONS)))
     rdc6 = (182.9 - 84.5) / (213.4 - 84.5)
     assert f"| mpe/simple_tag_v3 | 6 | {expected} | {rdc6:.2f} |" in table
+    # a second policy on the same task is its own run, labelled with it, RDC still beside
+    (tmp_path / "mpe_simple_tag_v3_chase").mkdir()
+    (folder).rename(tmp_path / "mpe_simple_tag_v3_chase" / "d_horizon")
+    table = horizon_table(str(tmp_path))
+    assert f"| mpe/simple_tag_v3 [mpe_simple_tag_v3_chase] | 6 | {expected} | {rdc6:.2f} |" in table
+    from torchrl_delay.experiments.sweeps import experiment_config
+
+    config = experiment_config({"task": "mpe/simple_tag_v3", "run": "x"}, "d_horizon", "out")
+    assert config["out_dir"] == os.path.join("out", "x", "d_horizon") and "run" not in config

@@ -24,7 +24,9 @@ steps extrapolated past the newest packet), the execution-time counterpart of RD
 ``h`` with RDC's published ρ (its window ``k = 9``) beside. :data:`PAPER_SCOPE` names the experiments
 the paper ran on a subset of tasks only (``d_horizon``: MPE).
 
-Outputs go to ``<out_root>/<task slug>/<experiment>/`` (the runner's CSV, JSON, Markdown, PNG).
+Outputs go to ``<out_root>/<run>/<experiment>/`` (the runner's CSV, JSON, Markdown, PNG), ``<run>`` the
+task config's ``run`` (a second policy on the same task, e.g. ``mpe_simple_tag_v3_chase``) or the task
+with ``/`` → ``_``; the tables label a run by its task, and by ``task [run]`` when the names differ.
 :func:`summary_table` reads every ``a_fixed_delay/results.csv`` below ``out_root`` and gives, per
 task, the recovery ratio ρ = (R − R_stale)/(R_undelayed − R_stale) at delays 6 and 12 for GRU–Kalman,
 the damped kinematic Kalman and GRU alone, and ρ averaged over delays 2..12 (delays whose cost is
@@ -120,8 +122,9 @@ def experiment_config(task_config: dict, experiment: str, out_root: str, **overr
     """The runner config of ``experiment`` for a task config (``overrides`` win over both)."""
     if experiment not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {experiment!r}; choose from {sorted(EXPERIMENTS)}.")
-    slug = task_config["task"].replace("/", "_")
-    config = {**task_config, **EXPERIMENTS[experiment]}
+    slug = task_config.get("run") or task_config["task"].replace("/", "_")
+    config = {k: v for k, v in task_config.items() if k != "run"}
+    config.update(EXPERIMENTS[experiment])
     config["out_dir"] = os.path.join(out_root, slug, experiment)
     config.update(overrides)
     return config
@@ -163,6 +166,17 @@ def recovery_by_delay(rows: list[dict]) -> dict[str, dict[int, float]]:
     return out
 
 
+def _label(rows: list[dict], path: Path) -> str:
+    """A results folder's label: its task, with the run name when that is not the task's slug."""
+    run = path.parts[-3]
+    task = rows[0]["task"] if rows else run
+    return task if run == task.replace("/", "_") else f"{task} [{run}]"
+
+
+def _task_of(rows: list[dict], path: Path) -> str:
+    return rows[0]["task"] if rows else path.parts[-3]
+
+
 def _fmt(x: float) -> str:
     return "–" if x is None or math.isnan(x) else f"{x:.2f}"
 
@@ -179,7 +193,7 @@ def summary_table(out_root: str) -> str:
     for path in sorted(Path(out_root).glob("*/a_fixed_delay/results.csv")):
         rows = _rows(path)
         rho = recovery_by_delay(rows)
-        task = rows[0]["task"] if rows else path.parts[-3]
+        task = _label(rows, path)
         cells = []
         for m, _ in methods:
             r = rho.get(m, {})
@@ -211,7 +225,7 @@ def horizon_table(out_root: str) -> str:
     for path in sorted(Path(out_root).glob("*/d_horizon/results.csv")):
         rows = _rows(path)
         rho = recovery_by_delay(rows)
-        task = rows[0]["task"] if rows else path.parts[-3]
+        task = _label(rows, path)
         for d in (6, 12):
             cells = [
                 _fmt(
@@ -219,7 +233,6 @@ def horizon_table(out_root: str) -> str:
                 )
                 for h in HORIZONS
             ]
-            lines.append(
-                f"| {task} | {d} | " + " | ".join(cells) + f" | {_fmt(_rdc_recovery(task, d))} |"
-            )
+            rdc = _fmt(_rdc_recovery(_task_of(rows, path), d))
+            lines.append(f"| {task} | {d} | " + " | ".join(cells) + f" | {rdc} |")
     return "\n".join(lines)
