@@ -19,7 +19,8 @@ action, ``torch.set_num_threads(--threads)``; the machine and its load average a
   where the authors' loop runs ``d + 1`` steps on 3 full-observation filters.
 * **b** — VMAS ``balance`` (3 agents, 2 blocks of 6) at 1, 64, 1024 and 4096 envs, delay U[3, 9] with
   10 % Gilbert–Elliott loss (bursts of 3), ``max_delay`` 12: throughput (agent-steps/s) and overhead over
-  the bare env step of the channel alone (with and without the ``packets`` output), + the damped
+  the bare env step of a no-op transform (``TransformedEnv``'s own cost, the floor of any transform),
+  the channel alone (with and without the ``packets`` output), + the damped
   kinematic filter, + the GRU filter (the shipped ``results/world_models/vmas_balance.pt``, 1 × 64),
   + the GRU filter with ``rollout="propagated"``.
   The *compute floor* replays the GRU filter's own model calls (the same batch sizes, i.e. the same
@@ -59,6 +60,7 @@ import torch
 import yaml
 from torch import nn
 from torchrl.envs import Compose, EnvBase, TransformedEnv
+from torchrl.envs.transforms import Transform
 
 from torchrl_delay.channel import (
     BernoulliLoss,
@@ -283,6 +285,17 @@ def task_runtime(task_config: Path, steps: int, repeats: int, device: str) -> di
 
 
 # ----------------------------------------------------------------------------- part b
+class NoOpTransform(Transform):
+    """A transform that does nothing: what ``TransformedEnv`` itself adds to a step (the floor of
+    every transform's overhead, measured beside the channel)."""
+
+    def _step(self, tensordict, next_tensordict):
+        return next_tensordict
+
+    def _reset(self, tensordict, tensordict_reset):
+        return tensordict_reset
+
+
 def balance_channel(num_envs: int, delay, loss, emit_packets: bool = True, device: str = "cpu"):
     return DelayChannel(
         task_layout(BALANCE), delay, loss, max_delay=12, emit_packets=emit_packets, seed=0
@@ -336,6 +349,7 @@ def balance_case(num_envs: int, steps: int, repeats: int, device: str) -> dict:
 
     envs = {
         "bare": base(),
+        "noop_transform": TransformedEnv(base(), NoOpTransform()),
         "channel": TransformedEnv(base(), chan()),
         "channel_no_packets": TransformedEnv(base(), chan(False)),
         "channel+kinematic": TransformedEnv(
@@ -444,10 +458,11 @@ def markdown(res: dict) -> str:
             "",
             "## b. VMAS balance, U[3, 9] + 10 % GE loss, max_delay 12",
             "",
-            "| envs | bare ms | channel | no packets | + kinematic | + GRU | agent-steps/s (GRU) | "
+            "| envs | bare ms | no-op transform | channel | no packets | + kinematic | + GRU | "
+            "agent-steps/s (GRU) | "
             "GRU filter ms | floor ms | floor/filter | GRU steps/stream | + GRU propagated | "
             "propagated filter ms | exact/propagated | propagated GRU steps/stream |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in res["b"]["rows"]:
             prop = (
@@ -459,7 +474,9 @@ def markdown(res: dict) -> str:
                 else " | | | |"
             )
             lines.append(
-                f"| {r['num_envs']} | {r['bare_ms']:.2f} | {r['channel_overhead_pct']:+.0f} % | "
+                f"| {r['num_envs']} | {r['bare_ms']:.2f} | "
+                f"{r.get('noop_transform_overhead_pct', math.nan):+.0f} % | "
+                f"{r['channel_overhead_pct']:+.0f} % | "
                 f"{r['channel_no_packets_overhead_pct']:+.0f} % | "
                 f"{r['channel+kinematic_overhead_pct']:+.0f} % | {r['channel+gru_overhead_pct']:+.0f} % | "
                 f"{r['channel+gru_agent_steps_per_s']:.0f} | {r['gru_filter_ms']:.2f} | "
@@ -553,7 +570,8 @@ def main() -> None:
                 row = balance_case(n, s, repeats if n < 4096 else min(repeats, 3), args.device)
                 rows.append(row)
                 print(
-                    f"[b] {n:>5} envs: bare {row['bare_ms']:.2f} ms | channel "
+                    f"[b] {n:>5} envs: bare {row['bare_ms']:.2f} ms | no-op transform "
+                    f"{row['noop_transform_overhead_pct']:+.1f} % | channel "
                     f"{row['channel_overhead_pct']:+.1f} % (no packets "
                     f"{row['channel_no_packets_overhead_pct']:+.1f} %) | +kinematic "
                     f"{row['channel+kinematic_overhead_pct']:+.1f} % | +GRU "

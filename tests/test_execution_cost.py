@@ -201,6 +201,7 @@ def test_benchmark_functions_run_untimed(tmp_path):
     with torch.inference_mode():
         row = mod.balance_case(2, steps=2, repeats=1, device="cpu")
         assert row["gru_steps_per_stream"] > 0 and row["gru_floor_ms"] > 0
+        assert "noop_transform_overhead_pct" in row
         sp = mod.steps_per_stream(2, steps=3, device="cpu")
         assert set(sp) == {"fixed 6", "uniform [3, 9]", "uniform [3, 9] + 30 % loss"}
         authors = mod.AuthorsStyleFilter(3, 4, hidden=8, layers=2, delay=2)
