@@ -325,7 +325,8 @@ def test_paper_sweep_summary_recovery_ratios(tmp_path):
     table = summary_table(str(tmp_path))
     mean = (rho["gru_kalman"][6] + rho["gru_kalman"][12]) / 2
     assert (
-        f"| t/x | {rho['gru_kalman'][6]:.2f} / {rho['gru_kalman'][12]:.2f} / {mean:.2f} |" in table
+        f"| t/x | ? | {rho['gru_kalman'][6]:.2f} / {rho['gru_kalman'][12]:.2f} / {mean:.2f} |"
+        in table
     )
     config = experiment_config({"task": "t/x", "seeds": [0]}, "c_noise", "out", seeds=[3])
     assert config["seeds"] == [3] and "kinematic" not in config["methods"]

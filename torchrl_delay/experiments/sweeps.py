@@ -173,6 +173,18 @@ def _label(rows: list[dict], path: Path) -> str:
     return task if run == task.replace("/", "_") else f"{task} [{run}]"
 
 
+def _scale(path: Path) -> str:
+    """``seeds × episodes`` of a results folder, from the runner's ``settings.json`` beside it."""
+    import json
+
+    try:
+        with open(path.parent / "settings.json") as f:
+            config = json.load(f)
+        return f"{len(config['seeds'])} × {config['episodes']}"
+    except (OSError, KeyError, ValueError):
+        return "?"
+
+
 def _task_of(rows: list[dict], path: Path) -> str:
     return rows[0]["task"] if rows else path.parts[-3]
 
@@ -188,8 +200,12 @@ def summary_table(out_root: str) -> str:
         ("kinematic", "naive Kalman"),
         ("gru_alone", "GRU alone"),
     ]
-    head = "| task | " + " | ".join(f"ρ {n} d=6 / d=12 / mean 2..12" for _, n in methods) + " |"
-    lines = [head, "|---|" + "---|" * len(methods)]
+    head = (
+        "| task | seeds × episodes | "
+        + " | ".join(f"ρ {n} d=6 / d=12 / mean 2..12" for _, n in methods)
+        + " |"
+    )
+    lines = [head, "|---|---|" + "---|" * len(methods)]
     for path in sorted(Path(out_root).glob("*/a_fixed_delay/results.csv")):
         rows = _rows(path)
         rho = recovery_by_delay(rows)
@@ -202,7 +218,7 @@ def summary_table(out_root: str) -> str:
                 f"{_fmt(r.get(6, math.nan))} / {_fmt(r.get(12, math.nan))} / "
                 f"{_fmt(statistics.fmean(mean) if mean else math.nan)}"
             )
-        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+        lines.append(f"| {task} | {_scale(path)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
