@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import statistics
 import sys
 
 import pytest
@@ -40,6 +41,18 @@ def test_parse_settings():
     ]:
         with pytest.raises(ValueError, match=match):
             parse_setting(bad)
+
+
+def test_gap_noise_is_paired_over_seeds():
+    from torchrl_delay.experiments.runner import gap_noise
+
+    und = {0: 10.0, 1: 12.0, 2: 14.0}  # seeds differ a lot (std 2) ...
+    stale = {0: 9.5, 1: 11.4, 2: 13.6}  # ... but every seed loses about 0.5
+    noise = gap_noise(und, stale)
+    gaps = [0.5, 0.6, 0.4]
+    assert noise == pytest.approx(2 * statistics.stdev(gaps) / math.sqrt(3))
+    assert noise < 0.5 < 2.0  # measurable paired, not against the undelayed std of 2
+    assert gap_noise({0: 1.0, 1: 3.0}, {5: 0.0}) == pytest.approx(statistics.stdev([1.0, 3.0]))
 
 
 def test_recovery_ratio():

@@ -57,7 +57,7 @@ from torchrl_delay.experiments.evaluate import returns_from_rollout
 from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_method, parse_setting
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, one_step_error
 
-__all__ = ["default_config", "run_experiment"]
+__all__ = ["default_config", "gap_noise", "recovery", "run_experiment"]
 
 
 def default_config() -> dict:
@@ -342,11 +342,29 @@ def summarise(rows: list[dict]) -> dict[tuple[str, str], tuple[float, float, int
     }
 
 
+def gap_noise(undelayed: Mapping, stale: Mapping) -> float:
+    """The noise level below which a delay's cost ``R_undelayed − R_stale`` is not measurable.
+
+    ``undelayed`` and ``stale`` map seed → mean return. *Decision*: a paired criterion. Every method of
+    a seed faces the same episodes (same env seeds, same draws), so the per-seed gaps
+    ``g_s = R_undelayed[s] − R_stale[s]`` do not carry the episode-to-episode spread that the returns
+    do; the threshold is two standard errors of their mean, ``2 std(g) / sqrt(n)`` (about a 95 %
+    two-sided test). With fewer than two common seeds it falls back to the undelayed return's std over
+    seeds (the earlier, much more conservative rule).
+    """
+    seeds = sorted(set(undelayed) & set(stale))
+    if len(seeds) >= 2:
+        gaps = [undelayed[s] - stale[s] for s in seeds]
+        return 2.0 * statistics.stdev(gaps) / math.sqrt(len(gaps))
+    values = list(undelayed.values())
+    return statistics.stdev(values) if len(values) > 1 else 0.0
+
+
 def recovery(r_method: float, r_stale: float, r_undelayed: float, noise: float = 0.0) -> float:
     """ρ = (R_method − R_stale) / (R_undelayed − R_stale).
 
     NaN when the delay costs nothing measurable: a gap ``R_undelayed − R_stale`` not larger than
-    ``noise`` (the runner passes the undelayed return's std over seeds), where ρ would be noise.
+    ``noise`` (the runner passes :func:`gap_noise`), where ρ would be noise.
     """
     gap = r_undelayed - r_stale
     return (r_method - r_stale) / gap if abs(gap) > max(noise, 1e-9) else math.nan
@@ -358,6 +376,9 @@ def _write_outputs(config, rows, out_dir, elapsed) -> None:
         writer.writeheader()
         writer.writerows(rows)
     summary = summarise(rows)
+    by_seed: dict[tuple[str, str], dict] = {}
+    for r in rows:
+        by_seed.setdefault((r["method"], r["setting"]), {})[r["seed"]] = r["mean_return"]
     methods = [m for m in config["methods"] if m != "undelayed"]
     undelayed = summary.get(("undelayed", "none"))
     lines = [
@@ -368,7 +389,7 @@ def _write_outputs(config, rows, out_dir, elapsed) -> None:
     if undelayed is not None:
         lines += [
             f"undelayed (ceiling): {undelayed[0]:.2f} ± {undelayed[1]:.2f}; ρ is nan where the delay's cost "
-            "is within that std over seeds",
+            "is within two standard errors of its paired (per-seed) mean",
             "",
         ]
     header = "| setting | " + " | ".join(methods) + " |"
@@ -382,10 +403,11 @@ def _write_outputs(config, rows, out_dir, elapsed) -> None:
         line = f"| {name} | " + " | ".join(cells) + " |"
         if undelayed is not None and "stale" in methods:
             stale = summary[("stale", name)][0]
+            noise = gap_noise(by_seed[("undelayed", "none")], by_seed[("stale", name)])
             line += (
                 " "
                 + " | ".join(
-                    f"{recovery(summary[(m, name)][0], stale, undelayed[0], undelayed[1]):.2f}"
+                    f"{recovery(summary[(m, name)][0], stale, undelayed[0], noise):.2f}"
                     for m in methods
                     if m != "stale"
                 )

@@ -30,7 +30,8 @@ with ``/`` → ``_``; the tables label a run by its task, and by ``task [run]`` 
 :func:`summary_table` reads every ``a_fixed_delay/results.csv`` below ``out_root`` and gives, per
 task, the recovery ratio ρ = (R − R_stale)/(R_undelayed − R_stale) at delays 6 and 12 for GRU–Kalman,
 the damped kinematic Kalman and GRU alone, and ρ averaged over delays 2..12 (delays whose cost is
-within the undelayed std over seeds are left out of the mean, as in the runner's table).
+within the paired noise of :func:`~torchrl_delay.experiments.runner.gap_noise` are left out of the
+mean, as in the runner's table).
 
 Example:
     >>> sorted(EXPERIMENTS)
@@ -138,16 +139,18 @@ def _rows(path: Path) -> list[dict]:
 def recovery_by_delay(rows: list[dict]) -> dict[str, dict[int, float]]:
     """``{method: {delay: ρ}}`` from the rows of a fixed-delay sweep (means over seeds).
 
-    ρ is NaN where the delay's cost ``R_undelayed − R_stale`` is within the undelayed std over seeds.
+    ρ is NaN where the delay's cost ``R_undelayed − R_stale`` is within the paired noise of
+    :func:`~torchrl_delay.experiments.runner.gap_noise` (two standard errors of the per-seed gap).
     """
-    by: dict[tuple[str, str], list[float]] = {}
+    from torchrl_delay.experiments.runner import gap_noise, recovery
+
+    by: dict[tuple[str, str], dict] = {}
     for r in rows:
-        by.setdefault((r["method"], r["setting"]), []).append(float(r["mean_return"]))
+        by.setdefault((r["method"], r["setting"]), {})[r.get("seed")] = float(r["mean_return"])
     und = by.get(("undelayed", "none"))
     if not und:
         return {}
-    r_und = statistics.fmean(und)
-    noise = statistics.stdev(und) if len(und) > 1 else 0.0
+    r_und = statistics.fmean(und.values())
     out: dict[str, dict[int, float]] = {}
     for (method, setting), values in by.items():
         if method in ("undelayed", "stale") or not setting.startswith("fixed:"):
@@ -158,11 +161,8 @@ def recovery_by_delay(rows: list[dict]) -> dict[str, dict[int, float]]:
         stale = by.get(("stale", setting))
         if not stale:
             continue
-        r_stale, r = statistics.fmean(stale), statistics.fmean(values)
-        gap = r_und - r_stale
-        out.setdefault(method, {})[d] = (
-            (r - r_stale) / gap if abs(gap) > max(noise, 1e-9) else math.nan
-        )
+        r_stale, r = statistics.fmean(stale.values()), statistics.fmean(values.values())
+        out.setdefault(method, {})[d] = recovery(r, r_stale, r_und, gap_noise(und, stale))
     return out
 
 
