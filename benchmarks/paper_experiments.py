@@ -22,6 +22,7 @@ import argparse
 import os
 import shlex
 import sys
+from pathlib import Path
 
 import torch
 import yaml
@@ -48,7 +49,11 @@ def main() -> None:
         "on the task)",
     )
     parser.add_argument("--out", default="results/paper")
-    parser.add_argument("--summary", action="store_true", help="only write <out>/summary.md")
+    parser.add_argument(
+        "--summary",
+        action="store_true",
+        help="only write <out>/summary.md (and re-write every run's table.md and plot from its CSV)",
+    )
     parser.add_argument("--backend", choices=BACKENDS, default=None)
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--ray-address", default=None)
@@ -89,6 +94,11 @@ def main() -> None:
                 f.write(command + "\n")
             print(f"\n=== {task_config['task']}: {name} -> {config['out_dir']}")
             run_experiment(config)
+    if args.summary:  # the per-run tables follow the current ρ rule too
+        from torchrl_delay.experiments.runner import rewrite_outputs
+
+        for csv_path in sorted(Path(args.out).glob("*/*/results.csv")):
+            rewrite_outputs(csv_path.parent)
     text = summary_table(args.out)
     horizons = horizon_table(args.out)
     print("\n" + text + "\n\n" + horizons)

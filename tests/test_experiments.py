@@ -383,7 +383,11 @@ def test_runner_horizon_zero_and_full_bracket_the_horizons(tmp_path):
     assert r["gru_kalman:h=4"] == r["gru_kalman"]
     assert r["gru_kalman:h=0"] != r["gru_kalman"]
     with open(tmp_path / "table.md") as f:
-        assert "gru_kalman:h=0" in f.read()
+        table = f.read()
+    assert "gru_kalman:h=0" in table
+    (tmp_path / "table.md").write_text(table.replace("| fixed:4 |", "| edited |"))
+    runner.rewrite_outputs(tmp_path)  # from results.csv + settings.json: the same table again
+    assert (tmp_path / "table.md").read_text() == table
 
 
 def test_horizon_table_gives_rho_per_horizon_and_rdc_beside(tmp_path):

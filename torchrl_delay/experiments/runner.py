@@ -41,6 +41,7 @@ import functools
 import json
 import math
 import os
+import re
 import statistics
 import time
 import uuid
@@ -57,7 +58,7 @@ from torchrl_delay.experiments.evaluate import returns_from_rollout
 from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_method, parse_setting
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, one_step_error
 
-__all__ = ["default_config", "gap_noise", "recovery", "run_experiment"]
+__all__ = ["default_config", "gap_noise", "recovery", "rewrite_outputs", "run_experiment"]
 
 
 def default_config() -> dict:
@@ -370,11 +371,35 @@ def recovery(r_method: float, r_stale: float, r_undelayed: float, noise: float =
     return (r_method - r_stale) / gap if abs(gap) > max(noise, 1e-9) else math.nan
 
 
+def rewrite_outputs(out_dir) -> None:
+    """Re-write ``table.md`` and the plot of a finished run from its ``results.csv`` and
+    ``settings.json`` (e.g. after a change of the ρ rule); the CSV and the numbers are not touched."""
+    with open(os.path.join(out_dir, "settings.json")) as f:
+        config = json.load(f)
+    with open(os.path.join(out_dir, "results.csv")) as f:
+        rows = [
+            {**r, "seed": int(r["seed"]), "mean_return": float(r["mean_return"])}
+            for r in csv.DictReader(f)
+        ]
+    elapsed = 0.0
+    try:
+        with open(os.path.join(out_dir, "table.md")) as f:
+            found = re.search(r"\((\d+(?:\.\d+)?) s\)", f.readline())
+        elapsed = float(found.group(1)) if found else 0.0
+    except OSError:
+        pass
+    _write_tables(config, rows, out_dir, elapsed, echo=False)
+
+
 def _write_outputs(config, rows, out_dir, elapsed) -> None:
     with open(os.path.join(out_dir, "results.csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
+    _write_tables(config, rows, out_dir, elapsed)
+
+
+def _write_tables(config, rows, out_dir, elapsed, echo: bool = True) -> None:
     summary = summarise(rows)
     by_seed: dict[tuple[str, str], dict] = {}
     for r in rows:
@@ -415,7 +440,8 @@ def _write_outputs(config, rows, out_dir, elapsed) -> None:
             )
         lines.append(line)
     text = "\n".join(lines)
-    print("\n" + text)
+    if echo:
+        print("\n" + text)
     with open(os.path.join(out_dir, "table.md"), "w") as f:
         f.write(text + "\n")
     _plot(config, summary, methods, undelayed, out_dir)
