@@ -272,7 +272,7 @@ def task_runtime(task_config: Path, steps: int, repeats: int, device: str) -> di
     ms = interleaved_ms(fns, steps, repeats)
     m0 = next(iter(models.values()))
     return {
-        "task": task,
+        "task": task if "run" not in cfg else f"{task} [{cfg['run']}]",
         "streams": sum(
             g.n_agents * g.n_blocks if g.n_agents else g.n_blocks for g in layout.groups
         ),
