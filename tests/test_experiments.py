@@ -50,14 +50,17 @@ def test_gap_noise_is_paired_over_seeds():
     stale = {0: 9.5, 1: 11.4, 2: 13.6}  # ... but every seed loses about 0.5
     noise = gap_noise(und, stale)
     gaps = [0.5, 0.6, 0.4]
-    assert noise == pytest.approx(2 * statistics.stdev(gaps) / math.sqrt(3))
+    assert noise == pytest.approx(max(2 * statistics.stdev(gaps) / math.sqrt(3), 0.12))
     assert noise < 0.5 < 2.0  # measurable paired, not against the undelayed std of 2
     assert gap_noise({0: 1.0, 1: 3.0}, {5: 0.0}) == pytest.approx(statistics.stdev([1.0, 3.0]))
+    # a clear but negligible gap (under 1 % of the return) is no cost
+    assert gap_noise({0: 0.840, 1: 0.841}, {0: 0.845, 1: 0.846}) == pytest.approx(0.01 * 0.8405)
 
 
 def test_recovery_ratio():
     assert recovery(8.0, 4.0, 12.0) == 0.5
     assert math.isnan(recovery(1.0, 3.0, 3.0))
+    assert math.isnan(recovery(1.0, 3.0, 2.0)), "stale better than undelayed: no cost to recover"
     assert math.isnan(recovery(0.86, 0.85, 0.86, noise=0.03)), (
         "a gap within the noise gives no ratio"
     )

@@ -351,24 +351,28 @@ def gap_noise(undelayed: Mapping, stale: Mapping) -> float:
     ``g_s = R_undelayed[s] − R_stale[s]`` do not carry the episode-to-episode spread that the returns
     do; the threshold is two standard errors of their mean, ``2 std(g) / sqrt(n)`` (about a 95 %
     two-sided test). With fewer than two common seeds it falls back to the undelayed return's std over
-    seeds (the earlier, much more conservative rule).
+    seeds (the earlier, much more conservative rule). A gap below 1 % of ``|R_undelayed|`` is never
+    counted as a cost: with identical episodes per seed a difference of a few thousandths can be
+    statistically clear and still mean nothing (VMAS buzz_wire: 0.840 vs 0.845).
     """
+    values = list(undelayed.values())
+    floor = 0.01 * abs(statistics.fmean(values)) if values else 0.0
     seeds = sorted(set(undelayed) & set(stale))
     if len(seeds) >= 2:
         gaps = [undelayed[s] - stale[s] for s in seeds]
-        return 2.0 * statistics.stdev(gaps) / math.sqrt(len(gaps))
-    values = list(undelayed.values())
-    return statistics.stdev(values) if len(values) > 1 else 0.0
+        return max(2.0 * statistics.stdev(gaps) / math.sqrt(len(gaps)), floor)
+    return max(statistics.stdev(values) if len(values) > 1 else 0.0, floor)
 
 
 def recovery(r_method: float, r_stale: float, r_undelayed: float, noise: float = 0.0) -> float:
     """ρ = (R_method − R_stale) / (R_undelayed − R_stale).
 
     NaN when the delay costs nothing measurable: a gap ``R_undelayed − R_stale`` not larger than
-    ``noise`` (the runner passes :func:`gap_noise`), where ρ would be noise.
+    ``noise`` (the runner passes :func:`gap_noise`), where ρ would be noise, and where the delay-unaware
+    policy does *better* than the undelayed one (a negative gap is no cost to recover).
     """
     gap = r_undelayed - r_stale
-    return (r_method - r_stale) / gap if abs(gap) > max(noise, 1e-9) else math.nan
+    return (r_method - r_stale) / gap if gap > max(noise, 1e-9) else math.nan
 
 
 def rewrite_outputs(out_dir) -> None:
