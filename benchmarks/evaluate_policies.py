@@ -88,9 +88,9 @@ def task_outcome(task: str, td) -> str:
     * Walker2d: the share of episodes that run to the time limit (the torso never fell);
     * Reacher: the final fingertip-to-target distance (``agent_1``'s own ``fingertip - target``
       features) and the share of episodes ending within 0.05 of the target (arm length 0.21);
-    * buzz_wire: the share of episodes that reach the goal (terminated before the time limit without
-      the -10 wall-contact penalty: the scenario ends an episode at the goal or at a contact; VMAS
-      also reports the time limit as ``terminated``, so the rollout's last step does not count).
+    * buzz_wire: the share of episodes that reach the goal (terminated without the -10 wall-contact
+      penalty: the scenario ends an episode at the goal or at a contact; the time limit is
+      ``truncated``, see :func:`~torchrl_delay.envs.make_env`).
     """
     from torchrl_delay.experiments.evaluate import first_episode_mask
 
@@ -100,7 +100,6 @@ def task_outcome(task: str, td) -> str:
         return f"{100 * (1 - terminated.float().mean()):.0f} % of episodes reach the time limit"
     if task == "vmas/buzz_wire":
         terminated = td["next", "terminated"].reshape(*td.shape, -1).any(-1) & first
-        terminated[:, -1] = False  # the time limit (the rollout is one episode long)
         reward = td["next", "agents", "reward"].reshape(*td.shape, -1).mean(-1)
         reached = (terminated & (reward > -5.0)).any(-1)
         return f"{100 * reached.float().mean():.0f} % of episodes reach the goal"

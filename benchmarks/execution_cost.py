@@ -197,18 +197,18 @@ def mpe_case(delay: int, hidden: int, layers: int, steps: int, repeats: int, dev
     fns["authors"] = lambda: authors.step(packets)
     interleaved_ms(fns, 20, 1)  # warm-up
     states = {
-        name: next(iter(envs[name].transform[1]._state.values()))
+        name: next(iter(envs[name].transform[-1]._state.values()))
         for name in ("channel+gru", "channel+gru_prop")
     }
     before = {name: (st.model_steps, st.stream_steps) for name, st in states.items()}
     traces = {name: [] for name in states}
     for name, trace in traces.items():
-        envs[name].transform[1].trace_model_batches = trace
+        envs[name].transform[-1].trace_model_batches = trace
     ms = interleaved_ms(fns, steps, repeats)
     for name in traces:
-        envs[name].transform[1].trace_model_batches = None
+        envs[name].transform[-1].trace_model_batches = None
     # the compute floor: the same GRU steps on the same streams as bare nn.GRUCell layers
-    model = envs["channel+gru"].transform[1].model_of(task_layout(MPE)["agent"])
+    model = envs["channel+gru"].transform[-1].model_of(task_layout(MPE)["agent"])
     s_all = g.n_agents * g.n_blocks
     floor = {
         name: bare_cell_floor(model, trace, s_all, 3) / (steps * repeats)
@@ -363,8 +363,8 @@ def balance_case(num_envs: int, steps: int, repeats: int, device: str) -> dict:
     }
     fns = {name: env_stepper(env) for name, env in envs.items()}
     interleaved_ms(fns, min(steps, 10), 1)  # warm-up
-    filt = envs["channel+gru"].transform[1]
-    prop = envs["channel+gru_prop"].transform[1]
+    filt = envs["channel+gru"].transform[-1]
+    prop = envs["channel+gru_prop"].transform[-1]
     filt.trace_model_batches = trace = []
     prop.trace_model_batches = trace_prop = []
     ms = interleaved_ms(fns, steps, repeats)
@@ -408,7 +408,7 @@ def steps_per_stream(num_envs: int, steps: int, device: str) -> dict:
         fn = env_stepper(env)
         for _ in range(20):  # past the episode start
             fn()
-        st = next(iter(env.transform[1]._state.values()))
+        st = next(iter(env.transform[-1]._state.values()))
         m0, s0 = st.model_steps, st.stream_steps
         for _ in range(steps):
             fn()

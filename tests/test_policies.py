@@ -270,6 +270,38 @@ def test_reward_scale_scales_the_value_targets_not_the_logged_returns():
     torch.testing.assert_close(scaled[target], 0.1 * plain[target])
 
 
+def test_terminal_bonus_rewards_scenario_ends_above_the_threshold_only():
+    torch.manual_seed(0)
+    env = make_env(TASK, num_envs=4, seed=0, max_steps=10)
+    loss = make_loss_module(TINY, env)
+    with torch.no_grad(), set_composite_lp_aggregate(False):
+        td = env.rollout(10, loss.actor_network, break_when_any_done=False)
+    td = DoneTransform(in_keys=["done", "terminated"], reward_key=("agents", "reward"))(td)
+    assert td["next", "truncated"][:, -1].all() and not td["next", "terminated"].any()
+    reward, term = ("next", "agents", "reward"), ("next", "agents", "terminated")
+    td[reward] = torch.zeros_like(td[reward])
+    td[term] = torch.zeros_like(td[term])
+    td[reward][0, 3] = -10.0  # a wall contact: below min_reward, no bonus
+    td[term][0, 3] = True
+    td[term][1, 4] = True  # the goal: reward 0 > min_reward
+    before = td[reward].clone()
+    config = {**TINY, "num_epochs": 1, "terminal_bonus": {"value": 2.0, "min_reward": -5.0}}
+    ppo_update(loss, torch.optim.SGD(loss.parameters(), lr=0.0), td, config)
+    expected = before.clone()
+    expected[1, 4] += 2.0
+    torch.testing.assert_close(td[reward], expected)  # the time limit (truncated) gets nothing
+
+
+def test_train_env_changes_the_training_env_only(tmp_path):
+    config = {**TINY, "total_frames": 200, "train_env": {"max_steps": 10}}
+    train_mappo(config, tmp_path, verbose=False)
+    curve = (tmp_path / "tiny_curve.csv").read_text().splitlines()
+    header, row = curve[0].split(","), curve[1].split(",")
+    # 10 envs x 20 steps: two 10-step episodes each in training (one with env's max_steps 20)
+    assert int(row[header.index("train_episodes")]) == 20
+    assert read_meta(tmp_path / "tiny.json")["eval_max_steps"] == 20
+
+
 def test_chase_policy_ships_without_weights_loads_and_suffers_from_delay(tmp_path):
     from torchrl_delay.experiments.evaluate import returns_from_rollout
     from torchrl_delay.policies import MPEChasePolicy

@@ -169,3 +169,32 @@ def test_share_agent_features_order_and_spec():
         others = [j for j in range(3) if j != i]
         expected = torch.cat([obs[:, j, 1:3] for j in others], dim=-1)
         assert torch.equal(out[:, i, 4:], expected)
+
+
+def test_vmas_time_limit_is_truncation_with_the_native_dynamics():
+    """The StepCounter time limit: ``truncated`` (not ``terminated``) at ``max_steps``, and the
+    trajectory is the one VMAS's own ``max_steps`` gives for the same seed and actions."""
+    from torchrl.envs.libs.vmas import VmasEnv
+
+    actions = torch.rand(8, 3, 3, 2) * 2 - 1
+    builders = (
+        lambda: make_env("vmas/balance", num_envs=3, seed=5, max_steps=6),
+        lambda: VmasEnv("balance", num_envs=3, seed=5, max_steps=6, continuous_actions=True),
+    )
+    out = []
+    for build in builders:  # VMAS draws from torch's global RNG: build and run one at a time
+        e = build()
+        td = e.reset()
+        steps = []
+        for a in actions:
+            td["agents", "action"] = a
+            stepped, td = e.step_and_maybe_reset(td)
+            steps.append(stepped["next"])
+        out.append(steps)
+    for ours, theirs in zip(*out):
+        torch.testing.assert_close(ours["agents", "observation"], theirs["agents", "observation"])
+        assert torch.equal(ours["done"], theirs["done"])
+    last = out[0][5]
+    assert last["truncated"].all() and last["done"].all() and not last["terminated"].any()
+    assert out[1][5]["terminated"].all()  # what VMAS itself reports
+    assert not out[0][4]["done"].any()

@@ -41,8 +41,14 @@ Notes:
   jitter): the env executes ``u_t = α u_{t-1} + (1 - α) a_t`` (:class:`~torchrl_delay.envs.ActionSmoothing`)
   with ``α = action_smoothing``, default :data:`MAMUJOCO_ACTION_SMOOTHING` (0.5; ``0`` turns it off).
   It is part of the task: policies are trained and evaluated with it.
-* Episode length: ``max_steps`` (or ``max_episode_steps``) sets it for every task (VMAS ``max_steps``,
-  MPE ``max_cycles``, default 25; MaMuJoCo the Gymnasium time limit, default 1000 Walker2d, 50 Reacher).
+* Episode length: ``max_steps`` (or ``max_episode_steps``) sets it for every task (VMAS: a
+  :class:`~torchrl.envs.StepCounter`, MPE ``max_cycles``, default 25; MaMuJoCo the Gymnasium time
+  limit, default 1000 Walker2d, 50 Reacher). Every task reports its time limit as ``"truncated"``
+  and only the scenario's own ends as ``"terminated"``. *Decision* for VMAS: its native
+  ``max_steps`` flags the time limit as ``"terminated"`` (there is no truncation entry), which stops
+  GAE from bootstrapping at the limit; so the VMAS env is built with ``max_steps=None`` and a
+  ``StepCounter(max_steps)`` on top (TorchRL's advice; same dynamics and seeds, plus a root
+  ``"step_count"``).
 
 Example:
     >>> from torchrl.envs.utils import check_env_specs
@@ -57,7 +63,7 @@ from __future__ import annotations
 import functools
 import importlib
 
-from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
 
 from torchrl_delay.envs.transforms import ActionSmoothing, ShareAgentFeatures
 from torchrl_delay.layouts import ObservationLayout, get_layout
@@ -113,12 +119,16 @@ def _make_vmas(scenario: str, num_envs: int, device, seed: int | None, **kwargs)
 
     kwargs = _episode_length(kwargs, "max_steps")
     kwargs.setdefault("continuous_actions", True)
-    env = VmasEnv(scenario=scenario, num_envs=num_envs, device=device, seed=seed, **kwargs)
+    max_steps = kwargs.pop("max_steps", None)
+    # VMAS reports its own time limit as "terminated"; TorchRL's advice is max_steps=None plus a
+    # StepCounter, which reports it as "truncated" (value bootstrapping in GAE sees the difference).
+    env = VmasEnv(
+        scenario=scenario, num_envs=num_envs, device=device, seed=seed, max_steps=None, **kwargs
+    )
+    transforms = [] if max_steps is None else [StepCounter(max_steps=int(max_steps))]
     if scenario == "buzz_wire":
-        env = TransformedEnv(
-            env, ShareAgentFeatures(group="agents", features=BUZZ_WIRE_SHARED_FEATURES)
-        )
-    return env
+        transforms.append(ShareAgentFeatures(group="agents", features=BUZZ_WIRE_SHARED_FEATURES))
+    return TransformedEnv(env, Compose(*transforms)) if transforms else env
 
 
 # ---------------------------------------------------------------------------------- PettingZoo

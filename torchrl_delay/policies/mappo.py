@@ -29,6 +29,18 @@ targets near unit scale for long-horizon tasks such as Walker2d, whose discounte
 ``total_frames``), ``actor``/``critic`` (``num_cells``, ``activation``), ``eval_every``,
 ``eval_episodes`` (model selection), ``final_eval_episodes`` (the shipped number, on held-out seeds),
 ``eval_seed``.
+
+Training-only reward changes (the shipped numbers and model selection always use the task's own
+reward, through ``env``):
+
+* ``train_env``: env kwargs merged over ``env`` for the training env only, e.g. Walker2d's
+  ``healthy_reward`` (gymnasium's weight of the per-step survival reward).
+* ``terminal_bonus``: ``{"value": v, "min_reward": r}`` adds ``v`` to the reward of every step that
+  *terminates* its episode (the scenario's own end, never the time limit, which every task reports as
+  truncated) with a step reward above ``r``. *Decision*, for ``vmas/buzz_wire``: its reward is pure
+  distance progress, so hovering 4 cm from the goal is worth as much as reaching it (the 0.01 radius
+  that ends the episode) and the policy learned to hover; a wall contact also terminates, with -10,
+  hence ``min_reward`` separates the two ends.
 """
 
 from __future__ import annotations
@@ -83,6 +95,8 @@ DEFAULT_CONFIG: dict = {
     "name": None,  # file stem of the shipped policy; defaults to mappo_<task with / -> _>
     "seed": 0,
     "env": {"max_steps": 100},
+    "train_env": {},  # kwargs over `env` for the training env only (training-only reward weights)
+    "terminal_bonus": None,  # {"value": v, "min_reward": r}: see the module docstring
     "group": "agents",  # or a list of groups (one actor each, e.g. MaMuJoCo Reacher's agent_0/agent_1)
     "obs_norm": False,  # running observation normalisation inside actor and critic
     "num_envs": 60,
@@ -405,9 +419,17 @@ def ppo_update(
     Returns the loss terms averaged over the minibatches.
     """
     config = merge_config(config)
+    losses = loss.losses.values() if isinstance(loss, MultiGroupPPOLoss) else [loss]
+    bonus = config["terminal_bonus"]
+    if bonus:
+        for lo in losses:
+            key = ("next", *_as_tuple(lo.tensor_keys.reward))
+            reward = batch.get(key)
+            terminated = batch.get(("next", *_as_tuple(lo.tensor_keys.terminated)))
+            hit = terminated & (reward > float(bonus["min_reward"]))
+            batch.set(key, reward + float(bonus["value"]) * hit)
     scale = float(config["reward_scale"])
     if scale != 1.0:
-        losses = loss.losses.values() if isinstance(loss, MultiGroupPPOLoss) else [loss]
         for key in {("next", *_as_tuple(lo.tensor_keys.reward)) for lo in losses}:
             batch.set(key, batch.get(key) * scale)
     compute_advantage(loss, batch)
@@ -550,7 +572,8 @@ def _train_mappo(config: dict, out_dir, resume, verbose: bool) -> dict:
     seed = int(config["seed"])
     torch.manual_seed(seed)
 
-    base_env = make_env(task, num_envs=config["num_envs"], seed=seed, **config["env"])
+    env_kwargs = {**config["env"], **config["train_env"]}
+    base_env = make_env(task, num_envs=config["num_envs"], seed=seed, **env_kwargs)
     env = TransformedEnv(
         base_env,
         RewardSum(
