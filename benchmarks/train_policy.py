@@ -6,6 +6,9 @@ Usage::
     python benchmarks/train_policy.py --config configs/mappo_vmas_balance.yaml --out results/policies/ \\
         --resume results/policies/mappo_vmas_balance_train_state.pt --total-frames 900000
     python benchmarks/train_policy.py --config configs/qmix_mpe_simple_spread_v3.yaml --out results/policies/
+    python benchmarks/train_policy.py --config configs/mappo_mamujoco_walker2d_2x3.yaml --out results/policies/ \
+        --resume results/policies/mappo_mamujoco_walker2d_2x3_train_state.pt --total-frames 5200000 \
+        train_env.healthy_reward=2.5        # key=value overrides (YAML values; a.b sets a nested key)
 
 The config's ``algorithm`` picks the trainer: ``mappo``
 (:func:`~torchrl_delay.policies.mappo.train_mappo`), ``qmix``
@@ -28,6 +31,17 @@ import yaml
 ALGORITHMS = ("mappo", "qmix", "chase")
 
 
+def _yaml_value(text: str):
+    """A YAML value, with ``1e-4``-style floats read as floats (YAML 1.1 reads them as strings)."""
+    value = yaml.safe_load(text)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -38,10 +52,24 @@ def main(argv=None) -> dict:
     parser.add_argument("--total-frames", type=int, default=None, help="override total_frames")
     parser.add_argument("--seed", type=int, default=None, help="override seed")
     parser.add_argument("--name", default=None, help="override the output name")
+    parser.add_argument(
+        "overrides", nargs="*", help="key=value config overrides (YAML values; a.b for nested keys)"
+    )
     args = parser.parse_args(argv)
 
     with open(args.config) as f:
         config = yaml.safe_load(f)
+    for item in args.overrides:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            parser.error(f"override {item!r} is not key=value (e.g. lr=1e-4, train_env.x=2)")
+        *parents, leaf = key.split(".")
+        node = config
+        for part in parents:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                parser.error(f"override {item!r}: {part!r} is not a mapping in the config")
+        node[leaf] = _yaml_value(value)
     for key in ("total_frames", "seed", "name"):
         value = getattr(args, key)
         if value is not None:

@@ -192,6 +192,13 @@ def test_train_policy_script_dispatches_on_algorithm(tmp_path):
     summary = train_policy.main(["--config", str(cfg), "--out", str(tmp_path / "out")])
     assert summary["frames"] == 100
     assert read_meta(tmp_path / "out" / "tiny_qmix.json")["algorithm"] == "qmix"
+    # key=value overrides: YAML values, 1e-4 as a float, a.b for a nested key
+    argv = ["--config", str(cfg), "--out", str(tmp_path / "o2"), "name=over", "lr=1e-4"]
+    train_policy.main([*argv, "env.max_steps=10"])
+    meta = read_meta(tmp_path / "o2" / "over.json")
+    assert meta["config"]["lr"] == 1e-4 and meta["config"]["env"]["max_steps"] == 10
+    with pytest.raises(SystemExit):
+        train_policy.main([*argv, "lr"])
     for shipped in sorted((root / "configs").glob("qmix_*.yaml")):
         merge_config(yaml.safe_load(shipped.read_text()))  # the shipped configs are valid
 
