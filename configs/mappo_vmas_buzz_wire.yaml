@@ -5,6 +5,10 @@
 # (the mean start-goal distance); the scenario has no built-in heuristic.
 # Defaults did not finish the wire in ~19 CPU-min here: larger batches, normalised advantages,
 # GAE lambda 0.95, more entropy and fewer epochs per batch than the balance recipe.
+# Training-only terminal bonus (session 4): the progress reward pays as much for hovering 4 cm from
+# the goal as for reaching its 0.01 radius, and the first policy hovered (11 % reached the goal). +1 on
+# a terminating step whose reward is above -5 (the goal; a wall contact terminates with -10), with the
+# time limit reported as truncated (StepCounter) so GAE bootstraps there.
 # Train: python benchmarks/train_policy.py --config configs/mappo_vmas_buzz_wire.yaml --out results/policies/
 task: vmas/buzz_wire
 algorithm: mappo
@@ -15,7 +19,10 @@ env:
 group: agents
 num_envs: 120
 frames_per_batch: 12000   # 120 envs x 100 steps
-total_frames: 1200000     # 100 iterations
+total_frames: 2400000     # 200 iterations (trained as 1.2M, then --resume to 2.4M)
+terminal_bonus:
+  value: 1.0
+  min_reward: -5.0
 num_epochs: 10
 minibatch_size: 1000
 lr: 3.0e-4
