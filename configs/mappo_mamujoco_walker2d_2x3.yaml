@@ -3,12 +3,20 @@
 # running observation normalisation inside the actor/critic (stats ship in the checkpoint).
 # Reward (gymnasium Walker2d-v5): forward velocity + 1 per healthy step - control cost; an episode ends
 # when the torso falls (terminated) or after 1000 steps. Random policy ~ 0-50.
-# Train: python benchmarks/train_policy.py --config configs/mappo_mamujoco_walker2d_2x3.yaml --out results/policies/
-# The shipped policy is this run's best (2.36M frames; held-out 1401.7 +- 41.0 over 100 episodes; it runs
-# forward and falls before the time limit). Value targets at unit scale (reward_scale 0.1) with an l2
-# critic were what lifted it from the earlier plateau near 880 (smooth_l1 on returns ~300 clips the
-# critic's gradient). Resuming to 4M frames (--resume ..._train_state.pt --total-frames 4000000, the
-# shipped train state) did not help: best 1408 in model selection, 1370 +- 99 held-out.
+# Train (stage 1, this file): python benchmarks/train_policy.py --config configs/mappo_mamujoco_walker2d_2x3.yaml --out results/policies/
+# Value targets at unit scale (reward_scale 0.1) with an l2 critic lifted stage 1 from a plateau near
+# 880 to 1402 at 2.4M frames (smooth_l1 on returns ~300 clips the critic's gradient); a resume to 4M
+# did not help (it ran forward and fell: 0 % of episodes reached the time limit).
+# The shipped policy continues stage 1 with training-only reward changes (session 4; model selection
+# and every shipped number use the task's own reward). S=results/policies/mappo_mamujoco_walker2d_2x3_train_state.pt
+#   resume:   ... --resume $S --total-frames 4000000
+#   stage 2:  ... --resume $S --total-frames 5200000 train_env.healthy_reward=2.5
+#             (held-out 1477 +- 189, still 0 % to the time limit)
+#   stage 3:  ... --resume $S --total-frames 6400000 train_env.healthy_reward=2.5 lr=1e-4 lr_anneal=false \
+#                 terminal_bonus.value=-100 terminal_bonus.min_reward=-1e9     # a fall penalty
+#             then the same with --total-frames 8000000.
+# Shipped: the best of stage 3 (7.08M frames): held-out 2024.8 +- 971.8 over 100 episodes; 12 % of
+# episodes reach the time limit (quality.md).
 task: mamujoco/Walker2d-2x3
 algorithm: mappo
 name: mappo_mamujoco_walker2d_2x3
