@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from tensordict.nn import set_composite_lp_aggregate
 from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
@@ -22,7 +24,12 @@ from torchrl_delay.policies import (
     save_policy,
     train_mappo,
 )
-from torchrl_delay.policies.mappo import compute_advantage, make_loss_module, ppo_update
+from torchrl_delay.policies.mappo import (
+    compute_advantage,
+    make_loss_module,
+    merge_config,
+    ppo_update,
+)
 
 TASK = "vmas/balance"
 OBS, ACTION = ("agents", "observation"), ("agents", "action")
@@ -328,3 +335,13 @@ def test_chase_policy_ships_without_weights_loads_and_suffers_from_delay(tmp_pat
         return float(returns_from_rollout(td, task_layout(tag)).mean())
 
     assert mean_return(12) < 0.7 * mean_return(0)  # it acts on the (delayed) prey blocks
+
+
+def test_shipped_mappo_configs_are_valid():
+    shipped = sorted((Path(__file__).resolve().parents[1] / "configs").glob("mappo_*.yaml"))
+    assert len(shipped) == 4
+    for path in shipped:
+        config = merge_config(yaml.safe_load(path.read_text()))
+        assert config["algorithm"] == "mappo", path
+    with pytest.raises(ValueError, match="Unknown MAPPO config keys"):
+        merge_config({"terminal_bonuss": {"value": 1.0}})
