@@ -107,7 +107,9 @@ def main() -> None:
         f.write(
             "Recovery ratio ρ = (R − R_stale)/(R_undelayed − R_stale) from each task's "
             "`a_fixed_delay/results.csv` (`python benchmarks/paper_experiments.py --summary`); "
-            "– where the delay's cost is within the undelayed std over seeds.\n\n" + text + "\n\n"
+            "– where the delay's cost is not measurable (`experiments.runner.gap_noise`: not "
+            "positive, within two standard errors of its paired per-seed mean, or below 1 % of "
+            "|R_undelayed|).\n\n" + text + "\n\n"
             "History window (`d_horizon`, MPE): ρ of GRU–Kalman when at most h steps are predicted "
             "past the newest packet (h = ∞ is the full method); RDC's ρ from its published returns "
             "(best compensator, window k = 9).\n\n" + horizons + "\n"
