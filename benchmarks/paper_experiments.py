@@ -5,6 +5,7 @@ python benchmarks/paper_experiments.py --task-config configs/paper/mpe_simple_ta
     --experiments a_fixed_delay,b_random_loss seeds=[0,1] episodes=16   # a quick run (key=value overrides)
 python benchmarks/paper_experiments.py --task-config configs/paper/vmas_balance.yaml --backend ray
 python benchmarks/paper_experiments.py --summary                # results/paper/summary.md
+python benchmarks/paper_experiments.py --merge results/paper/vmas_balance/a_fixed_delay /tmp/more/vmas_balance/a_fixed_delay
 
 Experiments (``torchrl_delay.experiments.sweeps.EXPERIMENTS``): ``a_fixed_delay`` (fixed delay 0..12),
 ``b_random_loss`` (uniform [3, 9] / [6, 12], 10 % / 30 % bursty loss at delay 6), ``c_noise`` (0 / 10 /
@@ -14,6 +15,10 @@ it (``d_horizon`` on MPE only). Defaults as in the paper: the task config's seed
 episodes (8 seeds x 50 episodes). Each experiment writes ``<out>/<task>/<experiment>/`` with the
 runner's ``results.csv``, ``settings.json`` (the exact config), ``table.md`` and a PNG, and a
 ``command.txt`` with the command line that made it.
+
+``--merge RUN OTHER...`` joins runs of one experiment that were split over seeds or settings (see
+``torchrl_delay.experiments.runner.merge_runs``: same config otherwise, jobs computed twice must agree
+exactly) into ``RUN`` and appends the other runs' commands to its ``command.txt``.
 """
 
 from __future__ import annotations
@@ -54,6 +59,12 @@ def main() -> None:
         action="store_true",
         help="only write <out>/summary.md (and re-write every run's table.md and plot from its CSV)",
     )
+    parser.add_argument(
+        "--merge",
+        nargs="+",
+        metavar="RUN",
+        help="merge the runs after the first into the first (runner.merge_runs), then exit",
+    )
     parser.add_argument("--backend", choices=BACKENDS, default=None)
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--ray-address", default=None)
@@ -62,6 +73,23 @@ def main() -> None:
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.merge:
+        from torchrl_delay.experiments.runner import merge_runs
+
+        if len(args.merge) < 2:
+            parser.error("--merge needs the run to merge into and at least one other run")
+        target, others = args.merge[0], args.merge[1:]
+        rows = merge_runs(target, *others)
+        commands = [Path(target, "command.txt").read_text().strip()]
+        commands += [Path(o, "command.txt").read_text().strip() for o in others]
+        commands.append(
+            "# merged (runner.merge_runs: seeds and settings joined, shared jobs identical): "
+            "python " + " ".join(shlex.quote(a) for a in sys.argv)
+        )
+        Path(target, "command.txt").write_text("\n".join(commands) + "\n")
+        print(f"{target}: {len(rows)} rows from {len(args.merge)} runs")
+        print(Path(target, "table.md").read_text())
+        return
     if not args.summary:
         if not args.task_config:
             parser.error("--task-config is required (or --summary)")

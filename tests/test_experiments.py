@@ -439,3 +439,61 @@ def test_horizon_table_gives_rho_per_horizon_and_rdc_beside(tmp_path):
 
     config = experiment_config({"task": "mpe/simple_tag_v3", "run": "x"}, "d_horizon", "out")
     assert config["out_dir"] == os.path.join("out", "x", "d_horizon") and "run" not in config
+
+
+@needs_checkpoints
+def test_merge_runs_split_over_seeds_gives_the_single_run(sequential_rows, tmp_path):
+    import json
+    import shutil
+
+    first, second = tmp_path / "seed0", tmp_path / "seed1"
+    run_experiment({**TINY, "seeds": [0], "out_dir": str(first)})
+    run_experiment({**TINY, "seeds": [1], "out_dir": str(second)})
+    runner.merge_runs(first, second)
+    assert _csv_rows(first) == sequential_rows, "seeds joined, rows in the single run's job order"
+    merged = json.loads((first / "settings.json").read_text())
+    assert merged["seeds"] == [0, 1] and merged["settings"] == TINY["settings"]
+    assert "2 seeds x 2 episodes" in (first / "table.md").read_text()
+
+    # a run of another setting (numbers copied: only the bookkeeping is under test here)
+    other = tmp_path / "other_setting"
+    shutil.copytree(second, other)
+    config = json.loads((other / "settings.json").read_text())
+    (other / "settings.json").write_text(json.dumps({**config, "settings": ["fixed:2"]}))
+    csv_text = (other / "results.csv").read_text()
+    (other / "results.csv").write_text(csv_text.replace(TINY["settings"][0], "fixed:2"))
+    with pytest.raises(ValueError, match=r"incomplete: 2 .* jobs missing"):
+        runner.merge_runs(first, other)  # fixed:2 has seed 1 only
+    assert _csv_rows(first) == sequential_rows, "a failed merge writes nothing"
+
+    # a job computed twice must agree exactly; any other config key must be equal
+    tampered = tmp_path / "tampered"
+    shutil.copytree(second, tampered)
+    row = _csv_rows(tampered)[0]
+    (tampered / "results.csv").write_text(
+        (tampered / "results.csv").read_text().replace(row["mean_return"], "123.0", 1)
+    )
+    with pytest.raises(ValueError, match="not the same computation"):
+        runner.merge_runs(first, tampered)
+    (tampered / "settings.json").write_text(json.dumps({**config, "episodes": 3}))
+    with pytest.raises(ValueError, match="'episodes' differs"):
+        runner.merge_runs(first, tampered)
+    runner.merge_runs(first, second)  # merging a run again is a no-op
+    assert _csv_rows(first) == sequential_rows
+
+    # split over settings: fixed delays come first, by delay, then the other settings
+    both = tmp_path / "fixed2_both_seeds"
+    shutil.copytree(first, both)
+    (both / "settings.json").write_text(json.dumps({**merged, "settings": ["fixed:2"]}))
+    (both / "results.csv").write_text(
+        (both / "results.csv").read_text().replace(TINY["settings"][0], "fixed:2")
+    )
+    rows = runner.merge_runs(first, both)
+    settings = json.loads((first / "settings.json").read_text())["settings"]
+    assert settings == ["fixed:2", TINY["settings"][0]]
+    assert [(r["seed"], r["setting"]) for r in rows[:3]] == [
+        (0, "fixed:2"),
+        (0, "fixed:2"),
+        (0, TINY["settings"][0]),
+    ]
+    assert len(rows) == 8 and "| fixed:2 |" in (first / "table.md").read_text()

@@ -58,7 +58,14 @@ from torchrl_delay.experiments.evaluate import returns_from_rollout
 from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_method, parse_setting
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, one_step_error
 
-__all__ = ["default_config", "gap_noise", "recovery", "rewrite_outputs", "run_experiment"]
+__all__ = [
+    "default_config",
+    "gap_noise",
+    "merge_runs",
+    "recovery",
+    "rewrite_outputs",
+    "run_experiment",
+]
 
 
 def default_config() -> dict:
@@ -378,6 +385,91 @@ def recovery(r_method: float, r_stale: float, r_undelayed: float, noise: float =
 def rewrite_outputs(out_dir) -> None:
     """Re-write ``table.md`` and the plot of a finished run from its ``results.csv`` and
     ``settings.json`` (e.g. after a change of the ρ rule); the CSV and the numbers are not touched."""
+    config, rows, elapsed = _read_run(out_dir)
+    _write_tables(config, rows, out_dir, elapsed, echo=False)
+
+
+#: Config keys two runs may differ in and still be merged (the grid axes and the execution keys).
+_MERGE_AXES = frozenset({"seeds", "settings"})
+#: Result columns that must agree exactly where two merged runs computed the same job.
+_RESULT_FIELDS = ("mean_return", "std_return", "episodes")
+
+
+def merge_runs(out_dir, *others) -> list[dict]:
+    """Merge finished runs of one experiment into ``out_dir``: seeds and settings are joined.
+
+    A sweep can be split over seeds or settings (two machines, two sessions: every job is a
+    deterministic function of its (method, setting, seed), see the module docstring) and merged
+    afterwards. Every run must have the same config except the grid axes (``seeds``, ``settings``)
+    and the execution keys; a job that two runs both computed (e.g. ``undelayed`` of a seed, which
+    every run of that seed evaluates) must give exactly the same numbers, a check that the runs are
+    the same computation. The merged grid must be complete (every method × setting × seed). The
+    settings are ordered fixed delays first (by delay), then the others in the order first seen.
+    ``results.csv``, ``settings.json``, ``table.md`` (elapsed time: the sum of the runs') and the
+    plot of ``out_dir`` are re-written; ``others`` are not touched. Returns the merged rows.
+
+    Example (a sweep split over seeds, then merged)::
+
+        python benchmarks/paper_experiments.py --task-config configs/paper/vmas_balance.yaml \\
+            --experiments a_fixed_delay 'seeds=[0,1,2,3]'
+        python benchmarks/paper_experiments.py --task-config configs/paper/vmas_balance.yaml \\
+            --experiments a_fixed_delay 'seeds=[4,5,6,7]' --out /tmp/more
+        python benchmarks/paper_experiments.py --merge results/paper/vmas_balance/a_fixed_delay \\
+            /tmp/more/vmas_balance/a_fixed_delay
+    """
+    if not others:
+        raise ValueError("merge_runs needs at least one run to merge into out_dir.")
+    runs = [_read_run(d) for d in (out_dir, *others)]
+    base = runs[0][0]
+    skip = _EXECUTION_KEYS | _MERGE_AXES
+    for directory, (config, _, _) in zip((out_dir, *others), runs, strict=True):
+        for key in sorted((set(base) | set(config)) - skip):
+            if base.get(key) != config.get(key):
+                raise ValueError(
+                    f"cannot merge {directory} into {out_dir}: {key!r} differs "
+                    f"({config.get(key)!r} vs {base.get(key)!r}); only seeds and settings may."
+                )
+    merged: dict[tuple, dict] = {}
+    for directory, (_, rows, _) in zip((out_dir, *others), runs, strict=True):
+        for r in rows:
+            key = (r["task"], r["method"], r["setting"], r["seed"])
+            if key in merged and any(float(merged[key][f]) != float(r[f]) for f in _RESULT_FIELDS):
+                raise ValueError(
+                    f"cannot merge {directory}: job {key} gives {[r[f] for f in _RESULT_FIELDS]} "
+                    f"there and {[merged[key][f] for f in _RESULT_FIELDS]} before; the runs are not "
+                    "the same computation (different code or checkpoints?)."
+                )
+            merged.setdefault(key, r)
+    seen: list[str] = []
+    for config, _, _ in runs:
+        seen += [s for s in config["settings"] if s not in seen]
+    settings = sorted(
+        seen,
+        key=lambda s: (
+            parse_setting(s).fixed_delay is None,
+            parse_setting(s).fixed_delay or 0,
+            seen.index(s),
+        ),
+    )
+    seeds = sorted({int(s) for config, _, _ in runs for s in config["seeds"]})
+    config = {**base, "settings": settings, "seeds": seeds}
+    grid = [(config["task"], m, setting.name, seed) for m, setting, seed in _jobs(config)]
+    missing = [job for job in grid if job not in merged]
+    if missing:
+        raise ValueError(
+            f"the merged grid is incomplete: {len(missing)} (task, method, setting, seed) jobs "
+            f"missing, e.g. {missing[:3]}; merge the runs that computed them as well."
+        )
+    rows = [merged[job] for job in grid]  # job order, as a single run of the merged grid writes
+    with open(os.path.join(out_dir, "settings.json"), "w") as f:
+        json.dump(config, f, indent=2)
+    _write_outputs(config, rows, out_dir, sum(elapsed for _, _, elapsed in runs), echo=False)
+    return rows
+
+
+def _read_run(out_dir) -> tuple[dict, list[dict], float]:
+    """``settings.json``, the ``results.csv`` rows (seed an int, mean_return a float) and the elapsed
+    seconds in ``table.md`` (0 if absent) of a finished run."""
     with open(os.path.join(out_dir, "settings.json")) as f:
         config = json.load(f)
     with open(os.path.join(out_dir, "results.csv")) as f:
@@ -392,15 +484,15 @@ def rewrite_outputs(out_dir) -> None:
         elapsed = float(found.group(1)) if found else 0.0
     except OSError:
         pass
-    _write_tables(config, rows, out_dir, elapsed, echo=False)
+    return config, rows, elapsed
 
 
-def _write_outputs(config, rows, out_dir, elapsed) -> None:
+def _write_outputs(config, rows, out_dir, elapsed, echo: bool = True) -> None:
     with open(os.path.join(out_dir, "results.csv"), "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    _write_tables(config, rows, out_dir, elapsed)
+    _write_tables(config, rows, out_dir, elapsed, echo)
 
 
 def _write_tables(config, rows, out_dir, elapsed, echo: bool = True) -> None:
