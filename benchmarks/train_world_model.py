@@ -14,6 +14,8 @@ Data: the task's heuristic acting on the true observation for ``vmas/balance`` (
 Run::
 
     python benchmarks/train_world_model.py --task vmas/balance --frames 120000 --epochs 15
+    python benchmarks/train_world_model.py --task mpe/simple_tag_v3 --context \
+        --policy results/policies/chase_mpe_simple_tag_v3.pt --name mpe_simple_tag_v3_chase_context
 """
 
 from __future__ import annotations
@@ -90,6 +92,12 @@ def main() -> None:
     )
     parser.add_argument("--open-loop-weight", type=float, default=1.0)
     parser.add_argument("--select-on", choices=("one_step", "open_loop"), default="one_step")
+    parser.add_argument(
+        "--context",
+        action="store_true",
+        help="condition the model on the receiver context (each receiver's own local features at "
+        "the step's two stamps; torchrl_delay.filtering.models)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
@@ -136,6 +144,7 @@ def train_group(args, layout, group: str, policy, policy_name: str, out: Path, n
         max_steps=args.max_steps,
         group=group,
         keep_last_fraction=args.keep_last_fraction,
+        context=args.context,
         progress=True,
     )
     collect_s = time.perf_counter() - t0
@@ -160,6 +169,7 @@ def train_group(args, layout, group: str, policy, policy_name: str, out: Path, n
         open_loop_weight=args.open_loop_weight,
         select_on=args.select_on,
         seed=args.seed,
+        context=args.context,
         log_dir=str(out / "csv"),
         exp_name=name,
     )

@@ -19,6 +19,8 @@ from torchrl_delay.channel import (
 )
 from torchrl_delay.envs import make_env, task_layout
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, DiagonalLinear, ZeroOrderHold
+from torchrl_delay.filtering.models import TransitionModel
+from torchrl_delay.layouts import LayoutError
 from torchrl_delay.policies import VmasHeuristicPolicy
 
 G = LAYOUT["agents"]
@@ -41,14 +43,19 @@ def rollout(env, steps):
 
 
 # ----------------------------------------------------------------------------- reference
-def reference_filter(received: dict[int, torch.Tensor], t: int, model, k: int, q, r, cap, mode):
-    """Estimate at stamp t of one stream from every packet received so far, recomputed from scratch."""
+def reference_filter(
+    received: dict[int, torch.Tensor], t: int, model, k: int, q, r, cap, mode, local=None
+):
+    """Estimate at stamp t of one stream from every packet received so far, recomputed from scratch.
+
+    ``local``: the receiver's local features per stamp, for a model with a receiver context."""
     x = received[0].clone()
     P = r.clone()
     h = model.init_hidden(x.unsqueeze(0))[0]
     block = torch.tensor([k])
     for s in range(1, t + 1):
-        x_new, h_new = model.step(x.unsqueeze(0), h.unsqueeze(0), block)
+        ctx = torch.cat([local[s - 1], local[s]]).unsqueeze(0) if model.context_dim else None
+        x_new, h_new = model.step(x.unsqueeze(0), h.unsqueeze(0), block, ctx)
         jac = model.jacobian_diag(x.unsqueeze(0), h.unsqueeze(0), block)
         P = P + q if jac is None else jac[0] ** 2 * P + q
         P = torch.minimum(P, cap)
@@ -78,17 +85,22 @@ def check_against_reference(td, model, q_value, ratio, mode, cap_factor=100.0):
                 feats = BLOCK_FEATURES[k]
                 d = len(feats)
                 received: dict[int, torch.Tensor] = {}
+                local: dict[int, torch.Tensor] = {}  # the receiver's local features per stamp
                 for i in range(T):
                     if i == 0 or bool(
                         td["next", "done"][b, i - 1]
                     ):  # episode start: the reset packet
                         root = td["agents", "packets"][b, i, a]
                         received = {0: root["value"][M - 1, feats]}
+                        local = {0: td["agents", "observation"][b, i, a, G.local_index]}
                     t = int(td["next", "agents", "step"][b, i, a, 0])
+                    local[t] = td["next", "agents", "observation"][b, i, a, G.local_index]
                     for m in range(M):
                         if pk["mask"][b, i, a, m, k]:
                             received[t - (M - 1) + m] = pk["value"][b, i, a, m, feats]
-                    x, P = reference_filter(received, t, model, k, q[:d], r[:d], cap[:d], mode)
+                    x, P = reference_filter(
+                        received, t, model, k, q[:d], r[:d], cap[:d], mode, local
+                    )
                     assert est[b, i, a, feats].tolist() == pytest.approx(x.tolist(), abs=1e-5), (
                         b,
                         i,
@@ -134,6 +146,62 @@ def test_batched_filter_equals_from_scratch_reference(mode, fifo):
     assert td["next", "done"].any()
     assert (td["next", "agents", "packets", "mask"].sum(-2) > 1).any()
     assert check_against_reference(td, model, 0.05, 0.4, mode) == B * T * 4
+
+
+class ContextDrift(TransitionModel):
+    """A test model driven by the receiver context: the block follows the receiver's local feature
+    (its increment) plus a recurrent term of it; affine in ``x`` with ``h`` independent of ``x``."""
+
+    context_dim = 2  # the counting layout has one local feature
+
+    def init_hidden(self, x0):
+        return x0.new_zeros(*x0.shape[:-1], 1)
+
+    def step(self, x, h, block, context=None):
+        h = 0.8 * h + context[:, 1:2]
+        du = context[:, 1:2] - context[:, 0:1]
+        return x + 0.5 * du + 0.1 * torch.tanh(h) * (block.view(-1, 1) + 1), h
+
+
+@pytest.mark.parametrize("rollout_mode", ["exact", "propagated"])
+def test_filter_passes_the_receiver_context_at_every_stamp(rollout_mode):
+    """Random delays, loss, multi-arrivals and partial resets, against the from-scratch reference fed
+    the receiver's local features per stamp: re-walks from old stamps see those stamps' context."""
+    g = torch.Generator().manual_seed(5)
+    T, B, max_delay = 30, 3, 4
+    delays = torch.randint(0, max_delay + 1, (T, B, 2, 2), generator=g)
+    losses = torch.rand(T, B, 2, 2, generator=g) < 0.2
+    channel = DelayChannel(LAYOUT, ScriptedDelay(delays), ScriptedLoss(losses), max_delay=max_delay)
+    model = ContextDrift()
+    env = filtered_env(
+        channel,
+        model,
+        batch=B,
+        done_prob=0.05,
+        noise=0.3,
+        seed=2,
+        process_noise=0.05,
+        rollout=rollout_mode,
+    )
+    td = rollout(env, T)
+    assert td["next", "done"].any()
+    assert check_against_reference(td, model, 0.05, 0.4, "kalman") == B * T * 4
+
+    # the context matters: the same packets with the context zeroed give other estimates
+    class Blind(ContextDrift):
+        def step(self, x, h, block, context=None):
+            return super().step(x, h, block, torch.zeros_like(context))
+
+    with pytest.raises(AssertionError):
+        check_against_reference(td, Blind(), 0.05, 0.4, "kalman")
+
+
+def test_context_model_for_another_layout_is_refused():
+    class Wide(ContextDrift):
+        context_dim = 6
+
+    with pytest.raises(LayoutError, match=r"receiver context of 6 features.*L = 1"):
+        BeliefFilter(LAYOUT, Wide(), process_noise=0.1)
 
 
 def test_reference_check_catches_a_wrong_filter():

@@ -48,13 +48,18 @@ def one_step_error(
         comm = torch.cat([comm[:, :1], comm[:, :1] + steps.cumsum(1)], 1)
     x = streams.to_streams(comm)  # [B, T, A, K, D]
     x = x.permute(1, 0, 2, 3, 4).reshape(t, b * a * streams.k, streams.d)
+    local = None
+    if model.context_dim:  # the receiver's local features [T, S, L], repeated over its blocks
+        local = observations[..., layout.local_index].float().permute(1, 0, 2, 3)
+        local = local.reshape(t, b * a, -1).repeat_interleave(streams.k, dim=1)
     live = (~done.bool()).permute(1, 0).repeat_interleave(a * streams.k, dim=1)  # [T, S]
     blocks = torch.arange(streams.k).repeat(b * a)
     h = model.init_hidden(x[0])
     sq = torch.zeros(streams.k, streams.d)
     count = torch.zeros(streams.k, 1)
     for i in range(t - 1):
-        pred, h = model.step(x[i], h, blocks)
+        ctx = None if local is None else torch.cat([local[i], local[i + 1]], -1)
+        pred, h = model.step(x[i], h, blocks, ctx)
         err = ((pred - x[i + 1]) ** 2) * live[i].unsqueeze(-1)
         sq += err.view(b * a, streams.k, streams.d).sum(0)
         count += live[i].view(b * a, streams.k).sum(0).unsqueeze(-1)

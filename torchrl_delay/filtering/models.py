@@ -6,6 +6,16 @@ model's own recurrent state ``[S, H]`` (``H = 0`` for a memoryless model) and ``
 index of each stream (a learned model may condition on it). The filter propagates the covariance with
 the model's diagonal Jacobian, the identity by default (the paper's choice, no Jacobian of a GRU).
 
+*Receiver context* (``context_dim > 0``): a model may also read ``context`` ``[S, context_dim]``, the
+receiving agent's own local features (the part of its observation that is never delayed, in layout
+order: ``GroupLayout.local_index``) at the step's source and target stamps, ``[local(s - 1),
+local(s)]``, so ``context_dim = 2 L``. Both are known to the receiver whenever the filter steps to a
+stamp ``s <= now``, so the roll-out stays causal. *Decision*: a block's own history cannot show what
+drives it when it reacts to the receiver (MPE Tag's prey flees from the predators: its per-block world
+model has the worst open-loop error of the six tasks); the receiver's own trajectory is the one piece
+of that cause which is never delayed. Models without it (``context_dim = 0``, all models here) are
+called with ``context=None``.
+
 * :class:`ZeroOrderHold`: ``x_next = x`` (what the stale view does, with a covariance).
 * :class:`DampedKinematic`: the paper's "naive Kalman": ``x_next = x + γ (x - x_prev)``, the velocity
   taken from the model's previous input (its hidden state), damped by ``γ`` per step.
@@ -31,6 +41,9 @@ __all__ = ["DampedKinematic", "DiagonalLinear", "TransitionModel", "ZeroOrderHol
 class TransitionModel(nn.Module):
     """Interface of the filter's transition models (see the module docstring)."""
 
+    #: Width of the receiver context the model reads (``2 L``, see the module docstring); 0: none.
+    context_dim: int = 0
+
     def init_hidden(self, x0: torch.Tensor) -> torch.Tensor:
         """Recurrent state ``[S, H]`` at an episode start, given the first state ``x0`` ``[S, D]``.
 
@@ -39,8 +52,13 @@ class TransitionModel(nn.Module):
         return x0.new_zeros(*x0.shape[:-1], 0)
 
     def step(
-        self, x: torch.Tensor, h: torch.Tensor, block: torch.Tensor
+        self,
+        x: torch.Tensor,
+        h: torch.Tensor,
+        block: torch.Tensor,
+        context: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(x_next, h_next)``; ``context`` ``[S, context_dim]`` when ``context_dim > 0``, else None."""
         raise NotImplementedError
 
     def prepare(self) -> None:
@@ -65,7 +83,7 @@ class TransitionModel(nn.Module):
 class ZeroOrderHold(TransitionModel):
     """The state does not change between packets; the covariance still grows by ``Q`` per step."""
 
-    def step(self, x, h, block):
+    def step(self, x, h, block, context=None):
         return x, h
 
 
@@ -86,7 +104,7 @@ class DampedKinematic(TransitionModel):
     def init_hidden(self, x0):
         return x0.clone()
 
-    def step(self, x, h, block):
+    def step(self, x, h, block, context=None):
         return x + self.damping * (x - h), x
 
     def jacobian_diag(self, x, h, block):
@@ -108,7 +126,7 @@ class DiagonalLinear(TransitionModel):
             "b", torch.zeros_like(a) if b is None else torch.as_tensor(b, dtype=torch.float32)
         )
 
-    def step(self, x, h, block):
+    def step(self, x, h, block, context=None):
         return self.a[block] * x + self.b[block], h
 
     def jacobian_diag(self, x, h, block):

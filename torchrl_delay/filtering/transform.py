@@ -46,6 +46,12 @@ Noise: ``Q`` per block and feature comes from the world model's one-step error (
 drift): beyond that the next packet is trusted almost fully anyway, and ``P`` stays bounded in long
 outages. At an episode start ``x̂`` is the reset packet, ``P = R`` and ``h`` the model's initial state.
 
+A model with a receiver context (``model.context_dim > 0``, see
+:mod:`~torchrl_delay.filtering.models`) also gets, at every model step from stamp ``s - 1`` to ``s``,
+the receiver's own local features at both stamps: the filter keeps them in a ring beside the
+trajectory (one row per (environment, receiver), shared by its blocks), written from the observation
+at each step and at each (partial) reset, so re-walks from an old stamp see the context of that stamp.
+
 ``mode="standalone"`` is the paper's noise ablation ("GRU alone"): on a packet the state is reset to
 it (``x̂ = z``) instead of a Kalman update; between packets it rolls out open-loop exactly like the
 Kalman mode.
@@ -188,8 +194,12 @@ class StreamLayout:
 class _FilterState:
     """Per-group trajectory ring ``[R, S, ...]`` (``R = M + 1`` stamps, ``S = N·A·K`` streams)."""
 
-    def __init__(self, n, a, k, d, h, m, device, dtype, propagated: bool = False) -> None:
+    def __init__(
+        self, n, a, k, d, h, m, device, dtype, propagated: bool = False, local: int = 0
+    ) -> None:
         r, s = m + 1, n * a * k
+        # receiver context: the receivers' local features at every stamp [R, N*A, L] (L = 0: none)
+        self.u = torch.zeros(r, n * a, local, device=device, dtype=dtype) if local else None
         self.x = torch.zeros(r, s, d, device=device, dtype=dtype)
         self.P = torch.zeros(r, s, d, device=device, dtype=dtype)
         self.h = torch.zeros(r, s, h, device=device, dtype=dtype)
@@ -291,6 +301,14 @@ class BeliefFilter(Transform):
                 f"No transition model for groups {missing}; the mapping has {list(models)}."
             )
         self._models = torch.nn.ModuleDict({_module_key(g): models[g] for g in models})
+        for g in layout.groups:
+            want = int(getattr(models[g.group], "context_dim", 0))
+            if want and want != 2 * g.local_index.numel():
+                raise LayoutError(
+                    f"the transition model of group {g.group!r} reads a receiver context of {want} "
+                    f"features (2 x L local features), but the layout's group has L = "
+                    f"{g.local_index.numel()} local features; use the model trained for this layout."
+                )
         self.measurement_ratio, self.covariance_cap = (
             float(measurement_ratio),
             float(covariance_cap),
@@ -374,6 +392,11 @@ class BeliefFilter(Transform):
         t = step.reshape(n, a)[:, 0]
         return z, zmask, t, (n, a, m)
 
+    def _local(self, g: GroupLayout, td: TensorDictBase, n: int, a: int) -> torch.Tensor:
+        """The receivers' local features ``[N*A, L]`` of the observation in ``td``."""
+        obs = td.get(g.obs_key)
+        return obs.reshape(n * a, obs.shape[-1])[:, g.local_index.to(obs.device)]
+
     def _noise(self, g, device, dtype, n, a):
         q = self._Q[g.group].to(device=device, dtype=dtype)  # [K, D]
         q = q.expand(n * a, *q.shape).reshape(-1, q.shape[-1])  # [S, D]
@@ -409,6 +432,9 @@ class BeliefFilter(Transform):
                     z.device,
                     z.dtype,
                     propagated=self.rollout == "propagated",
+                    local=g.local_index.numel()
+                    if getattr(self.model_of(g), "context_dim", 0)
+                    else 0,
                 )
                 self._state[g.group] = st
                 env_mask = torch.ones(n, dtype=torch.bool, device=z.device)
@@ -422,6 +448,11 @@ class BeliefFilter(Transform):
             st.P[p] = torch.where(s1, P0, st.P[p])
             st.skipped += int((bad.squeeze(-1) & smask).sum())
             st.h[p] = torch.where(s1, h0, st.h[p])
+            if st.u is not None:
+                e1 = env_mask.repeat_interleave(a).view(-1, 1)
+                st.u[p] = torch.where(
+                    e1, self._local(g, tensordict_reset, n, a).to(z.dtype), st.u[p]
+                )
             st.zmask &= ~smask.view(1, -1)
             st.newest = st.newest.masked_fill(smask, 0)
             st.t = st.t.masked_fill(smask, 0)
@@ -559,6 +590,8 @@ class BeliefFilter(Transform):
         st.ring = p = (st.ring + 1) % r
         slots = [(p - (m - 1) + i) % r for i in range(m)]
         st.zmask[p] = False  # the slot recycled for stamp t holds nothing yet
+        if st.u is not None:  # the receivers' local features at stamp t
+            st.u[p] = self._local(g, td, st.shape[0], a).to(z.dtype)
         # Store this step's packets at their stamps. Sparse: a few packets per stream arrive out of
         # the M window slots, so only those are checked and moved (window -> ring index).
         d = z.shape[-1]
@@ -618,6 +651,10 @@ class BeliefFilter(Transform):
             if n_act == 0:
                 continue
             slot, prev = slots[i], (slots[i] - 1) % r
+            ctx = None
+            if n_run and st.u is not None and not (propagated and i < now):
+                # [local(s - 1), local(s)] of each stream's receiver (streams: receiver-major)
+                ctx = torch.cat([st.u[prev], st.u[slot]], -1).repeat_interleave(st.shape[2], 0)
             if n_run and propagated and i < now:
                 self._propagate(st, c, slot, prev, n_run, run[i])
             elif n_run:
@@ -626,7 +663,7 @@ class BeliefFilter(Transform):
                     trace.append(n_run)
                 if n_run == s_all:  # every stream: no gather
                     x_prev, h_prev, P_prev = st.x[prev], st.h[prev], st.P[prev]
-                    x_pred, h_pred = model.step(x_prev, h_prev, blocks)
+                    x_pred, h_pred = model.step(x_prev, h_prev, blocks, ctx)
                     jac = model.jacobian_diag(x_prev, h_prev, blocks) if has_jac else None
                     if propagated:  # freeze this step's affine map for later re-walks
                         self._freeze(st, slot, x_pred, x_prev, jac)
@@ -641,7 +678,9 @@ class BeliefFilter(Transform):
                     x_prev = st.x[prev].index_select(0, idx)
                     h_prev = st.h[prev].index_select(0, idx)
                     b = blocks.index_select(0, idx)
-                    x_pred, h_pred = model.step(x_prev, h_prev, b)
+                    x_pred, h_pred = model.step(
+                        x_prev, h_prev, b, None if ctx is None else ctx.index_select(0, idx)
+                    )
                     jac = model.jacobian_diag(x_prev, h_prev, b) if has_jac else None
                     P_prev = st.P[prev].index_select(0, idx)
                     q_b, cap_b = c["walk_table"].index_select(0, b).split(P_prev.shape[-1], 1)

@@ -203,11 +203,21 @@ def load_world_model(
             layout = layout[ckpt["group"]]
         _compare_layout(path, ckpt, layout)
     config = ckpt["config"]
+    # checkpoints written before the receiver context have no context_dim and no context buffers:
+    # they load as context_dim = 0 (the same model), so the format version is unchanged
+    context_dim = int(config.get("context_dim", 0))
     model = GRUWorldModel(
-        config["block_sizes"], hidden_size=config["hidden_size"], num_layers=config["num_layers"]
+        config["block_sizes"],
+        hidden_size=config["hidden_size"],
+        num_layers=config["num_layers"],
+        context_dim=context_dim,
     )
+    state = dict(ckpt["state_dict"])
+    if not context_dim:
+        state.setdefault("context_mean", torch.zeros(0))
+        state.setdefault("context_std", torch.ones(0))
     try:
-        model.load_state_dict(ckpt["state_dict"])
+        model.load_state_dict(state)
     except RuntimeError as err:
         raise WorldModelCheckpointError(
             f"{path}: the weights do not fit the stored configuration {config} ({err})."

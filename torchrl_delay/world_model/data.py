@@ -23,13 +23,17 @@ key                       shape       meaning
 ``("next", "done")``      ``[1]``     last transition of the episode (terminal, or cut at the end
                                       of the collection)
 ``("next","truncated")``  ``[1]``     the episode was cut by the end of the collected data
+``("stream", "context")`` ``[2L]``    with ``context=True``: the receiver's local features at ``t``
+                                      and ``t + 1`` (the receiver context of
+                                      :mod:`torchrl_delay.filtering.models`)
 ========================  ==========  ===========================================================
 
 *Decision* (``dedupe_sources=True``): a block whose source (``"entity:package"``, ``"agent:agent_1"``)
 is the same for several receivers holds the same absolute values for all of them (VMAS balance: the
 three agents see one package), so only the first receiver's stream is kept. That removes exact
 duplicates (3x less data on balance) and keeps the train/validation split honest; ``"self"`` sources
-(a receiver's own delayed sensor) are never merged.
+(a receiver's own delayed sensor) are never merged. With a receiver context the streams of one source
+differ in their context, so nothing is merged (``dedupe_sources`` defaults to ``not context``).
 
 Example:
     >>> buffer = collect_streams("vmas/balance", num_envs=2, frames=2 * 10, max_steps=10, seed=0)
@@ -110,8 +114,9 @@ def rollout_to_streams(
     *,
     obs_name: str = "true_observation",
     traj_ids: torch.Tensor | None = None,
-    dedupe_sources: bool = True,
+    dedupe_sources: bool | None = None,
     keep_last_fraction: float = 1.0,
+    context: bool = False,
 ) -> TensorDict:
     """Per-stream transitions (see the module docstring) from a delay-free rollout ``td`` ``[N, T]``.
 
@@ -122,11 +127,21 @@ def rollout_to_streams(
         obs_name: the observation entry (``"true_observation"``, or ``"observation"`` for a bare env).
         traj_ids: ``[N, T]`` env-level episode ids (default: ``("collector", "traj_ids")`` if present,
             else derived from ``("next", "done")``).
-        dedupe_sources: keep one receiver per shared block source (module docstring).
+        dedupe_sources: keep one receiver per shared block source (module docstring); default
+            ``not context``.
         keep_last_fraction: keep only the last fraction of the time steps (the paper trains on data
             from late in policy training); an episode cut at the start begins at the first kept step.
+        context: also record ``("stream", "context")``, the receiver's local features at ``t`` and
+            ``t + 1`` (for a world model with a receiver context).
     """
     g = resolve_group(layout, group)
+    if dedupe_sources is None:
+        dedupe_sources = not context
+    if dedupe_sources and context:
+        raise ValueError(
+            "dedupe_sources=True drops the streams of other receivers, whose receiver context "
+            "differs: use dedupe_sources=False (the default) with context=True."
+        )
     if not 0.0 < keep_last_fraction <= 1.0:
         raise ValueError(f"keep_last_fraction must be in (0, 1], got {keep_last_fraction}.")
     if td.batch_dims != 2:
@@ -172,6 +187,11 @@ def rollout_to_streams(
     receiver, block = keep.nonzero(as_tuple=True)
     s = int(receiver.numel())
     shape = (n, s, t)
+    extra = {}
+    if context:  # [N, T, A, 2L] -> per kept stream, the receiver's row
+        local = g.local_index
+        ctx = torch.cat([obs[..., local], nxt[..., local]], -1).float()
+        extra["context"] = ctx.permute(0, 2, 1, 3)[:, receiver]  # [N, S', T, 2L]
     env_ep = traj_ids.view(n, 1, t).expand(shape)
     episode = env_ep * (a * streams.k) + (receiver * streams.k + block).view(1, s, 1)
     truncated = torch.zeros(n, t, dtype=torch.bool)
@@ -185,6 +205,7 @@ def rollout_to_streams(
                 "receiver": receiver.view(1, s, 1).expand(shape),
                 "is_init": starts.view(n, 1, t).expand(shape),
                 "env_episode": env_ep,
+                **extra,
             },
             "next": {
                 "stream": {"x": ns},
@@ -272,7 +293,8 @@ def collect_streams(
     *,
     group: str | None = None,
     keep_last_fraction: float = 1.0,
-    dedupe_sources: bool = True,
+    dedupe_sources: bool | None = None,
+    context: bool = False,
     progress: bool = False,
     **task_kwargs,
 ) -> TensorDictReplayBuffer:
@@ -289,7 +311,7 @@ def collect_streams(
         seed: seed of the env and of the torch RNG (random actions).
         max_steps: episode length.
         group: the group whose streams are recorded (default: the layout's first).
-        keep_last_fraction, dedupe_sources: see :func:`rollout_to_streams`.
+        keep_last_fraction, dedupe_sources, context: see :func:`rollout_to_streams`.
         progress: show a progress bar.
         **task_kwargs: passed to ``make_env`` and ``task_layout``.
     """
@@ -332,6 +354,7 @@ def collect_streams(
             obs_name="true_observation",
             dedupe_sources=dedupe_sources,
             keep_last_fraction=keep_last_fraction,
+            context=context,
         )
     )
 

@@ -10,6 +10,11 @@ with per-block, per-feature input statistics ``(μ_x, σ_x)`` and increment stat
 (buffers ``[K, D]``, std floored at ``1e-6``; padded features have mean 0, std 1 and ``Δ = 0``).
 ``head`` is ``LayerNorm → Linear`` as in the authors' reference code.
 
+With ``context_dim > 0`` the GRU also reads the normalised *receiver context* (the receiving agent's own
+local features at the step's two stamps, see :mod:`torchrl_delay.filtering.models`), with its own
+statistics ``(μ_c, σ_c)`` (buffers ``[context_dim]``): the input is ``[norm_k(x), onehot(k),
+norm(c)]``. ``context_dim = 0`` (the default) is the paper's per-block model.
+
 *Decision*: the recurrent core is one ``nn.GRU(batch_first=True)`` of ``num_layers`` layers. The
 filter's per-step call is a length-1 sequence over all streams at once (one batched call per step,
 whatever the number of streams); training runs the whole slice through cuDNN/oneDNN's fused loop.
@@ -74,20 +79,28 @@ class GRUWorldModel(TransitionModel):
         block_sizes: number of features of each block (``K`` blocks, ``D = max(block_sizes)``).
         hidden_size: GRU width ``H`` (default 64).
         num_layers: stacked GRU layers (default 1); the filter's hidden state is ``num_layers * H``.
+        context_dim: width of the receiver context (``2 L``, ``L`` the group's local features), 0
+            for none (default).
 
     Buffers (saved in the state dict): ``x_mean``, ``x_std``, ``delta_mean``, ``delta_std``, ``q``
-    (all ``[K, D]``) and ``valid`` (``[K, D]`` bool, ``False`` on padding).
+    (all ``[K, D]``), ``valid`` (``[K, D]`` bool, ``False`` on padding), ``context_mean`` and
+    ``context_std`` (``[context_dim]``).
     """
 
     def __init__(
-        self, block_sizes: Sequence[int], hidden_size: int = 64, num_layers: int = 1
+        self,
+        block_sizes: Sequence[int],
+        hidden_size: int = 64,
+        num_layers: int = 1,
+        context_dim: int = 0,
     ) -> None:
         super().__init__()
         sizes = [int(s) for s in block_sizes]
         if not sizes or min(sizes) < 1:
             raise ValueError(f"block_sizes must be a non-empty list of sizes >= 1, got {sizes}.")
-        if hidden_size < 1 or num_layers < 1:
-            raise ValueError("hidden_size and num_layers must be >= 1.")
+        if hidden_size < 1 or num_layers < 1 or context_dim < 0:
+            raise ValueError("hidden_size and num_layers must be >= 1, context_dim >= 0.")
+        self.context_dim = int(context_dim)
         self.block_sizes = tuple(sizes)
         self.k, self.d = len(sizes), max(sizes)
         self.hidden_size, self.num_layers = int(hidden_size), int(num_layers)
@@ -100,7 +113,11 @@ class GRUWorldModel(TransitionModel):
         self.register_buffer("delta_mean", torch.zeros(self.k, self.d))
         self.register_buffer("delta_std", torch.ones(self.k, self.d))
         self.register_buffer("q", torch.zeros(self.k, self.d))
-        self.gru = nn.GRU(self.d + self.k, self.hidden_size, self.num_layers, batch_first=True)
+        self.register_buffer("context_mean", torch.zeros(self.context_dim))
+        self.register_buffer("context_std", torch.ones(self.context_dim))
+        self.gru = nn.GRU(
+            self.d + self.k + self.context_dim, self.hidden_size, self.num_layers, batch_first=True
+        )
         self.head = nn.Sequential(
             nn.LayerNorm(self.hidden_size), nn.Linear(self.hidden_size, self.d)
         )
@@ -115,6 +132,7 @@ class GRUWorldModel(TransitionModel):
             "block_sizes": list(self.block_sizes),
             "hidden_size": self.hidden_size,
             "num_layers": self.num_layers,
+            "context_dim": self.context_dim,
         }
 
     @property
@@ -149,6 +167,17 @@ class GRUWorldModel(TransitionModel):
             )
 
     @torch.no_grad()
+    def set_context_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Set the receiver context's statistics (``[context_dim]`` each; std floored)."""
+        for name, value in (("context_mean", mean), ("context_std", std)):
+            value = torch.as_tensor(value, dtype=torch.float32).to(self.valid.device)
+            if value.shape != (self.context_dim,):
+                raise ValueError(f"{name} must be [{self.context_dim}], got {tuple(value.shape)}.")
+            if name.endswith("std"):
+                value = value.clamp_min(STD_FLOOR)
+            getattr(self, name).copy_(value)
+
+    @torch.no_grad()
     def set_process_noise(self, q: torch.Tensor) -> None:
         """Store the per-component one-step MSE ``[K, D]`` (0 on padding)."""
         q = torch.as_tensor(q, dtype=torch.float32).to(self.valid.device)
@@ -159,10 +188,29 @@ class GRUWorldModel(TransitionModel):
         """Increment ``Δ`` (absolute units) → normalised units; ``block`` broadcasts over ``delta[..., :]``."""
         return (delta - self.delta_mean[block]) / self.delta_std[block]
 
-    def _inputs(self, x: torch.Tensor, block: torch.Tensor) -> torch.Tensor:
+    def _inputs(
+        self, x: torch.Tensor, block: torch.Tensor, context: torch.Tensor | None = None
+    ) -> torch.Tensor:
         z = (x - self.x_mean[block]) / self.x_std[block]
         z = torch.where(self.valid[block], z, torch.zeros_like(z))
-        return torch.cat([z, F.one_hot(block, self.k).to(z.dtype)], -1)
+        parts = [z, F.one_hot(block, self.k).to(z.dtype)]
+        if self.context_dim:
+            parts.append((self._check_context(context, x) - self.context_mean) / self.context_std)
+        return torch.cat(parts, -1)
+
+    def _check_context(self, context: torch.Tensor | None, x: torch.Tensor) -> torch.Tensor:
+        if (
+            context is None
+            or context.shape[:-1] != x.shape[:-1]
+            or (context.shape[-1] != self.context_dim)
+        ):
+            got = None if context is None else tuple(context.shape)
+            raise ValueError(
+                f"this world model reads a receiver context of {self.context_dim} features per "
+                f"stream ([..., {self.context_dim}] beside x {tuple(x.shape)}), got {got}; the filter "
+                "passes it from the group's local features."
+            )
+        return context
 
     def _delta(self, dn: torch.Tensor, block: torch.Tensor) -> torch.Tensor:
         delta = dn * self.delta_std[block] + self.delta_mean[block]
@@ -173,19 +221,24 @@ class GRUWorldModel(TransitionModel):
         return x0.new_zeros(*x0.shape[:-1], self.hidden_dim)
 
     def step(
-        self, x: torch.Tensor, h: torch.Tensor, block: torch.Tensor
+        self,
+        x: torch.Tensor,
+        h: torch.Tensor,
+        block: torch.Tensor,
+        context: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """One step for ``S`` streams: ``x`` ``[S, D]``, ``h`` ``[S, L*H]``, ``block`` ``[S]``.
+        """One step for ``S`` streams: ``x`` ``[S, D]``, ``h`` ``[S, L*H]``, ``block`` ``[S]``
+        (``context`` ``[S, context_dim]`` for a model with a receiver context).
 
         Without autograd (the filter's case) this runs :meth:`_step_fast`, a hand-written GRU step on
         the same weights; with autograd it runs ``nn.GRU`` (training and gradient checks).
         """
         if not torch.is_grad_enabled() and x.dim() == 2:
-            return self._step_fast(x, h, block)
+            return self._step_fast(x, h, block, context)
         s = x.shape[0]
         block = block.long()
         h0 = h.reshape(s, self.num_layers, self.hidden_size).transpose(0, 1).contiguous()
-        out, hn = self.gru(self._inputs(x, block).unsqueeze(1), h0)
+        out, hn = self.gru(self._inputs(x, block, context).unsqueeze(1), h0)
         dn = self.head(out.squeeze(1))
         return x + self._delta(dn, block), hn.transpose(0, 1).reshape(s, self.hidden_dim)
 
@@ -213,6 +266,8 @@ class GRUWorldModel(TransitionModel):
             self.x_std,
             self.delta_mean,
             self.delta_std,
+            self.context_mean,
+            self.context_std,
         )
         key = tuple((t.data_ptr(), 0 if t.is_inference() else t._version) for t in tensors)
         cache = self.__dict__.get("_fast_cache")
@@ -221,7 +276,7 @@ class GRUWorldModel(TransitionModel):
         L = self.num_layers
         with torch.inference_mode(False), torch.no_grad():
             g = self.gru
-            w0 = g.weight_ih_l0  # [3H, D + K]: features, then the block one-hot
+            w0 = g.weight_ih_l0  # [3H, D + K (+ U)]: features, the block one-hot, the context
             valid = self.valid.to(w0.dtype)
             scale = valid / self.x_std  # (x - mu) / sigma on valid features, 0 on padding
             shift = -self.x_mean * scale
@@ -246,12 +301,18 @@ class GRUWorldModel(TransitionModel):
                 "bih": bih,
                 "ln": (ln.weight.detach(), ln.bias.detach(), ln.eps),
                 "head": (lin.weight.t().contiguous(), lin.bias.detach()),
+                # the context's normalisation as one addcmul: c * scale + shift
+                "context": (1 / self.context_std, -self.context_mean / self.context_std),
             }
         self.__dict__["_fast_cache"] = cache
         return cache
 
     def _step_fast(
-        self, x: torch.Tensor, h: torch.Tensor, block: torch.Tensor
+        self,
+        x: torch.Tensor,
+        h: torch.Tensor,
+        block: torch.Tensor,
+        context: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The GRU step of :meth:`step`, written out for small batches (no autograd).
 
@@ -273,7 +334,11 @@ class GRUWorldModel(TransitionModel):
         else:
             hs = h.view(s, L, H).unbind(1)
             gh = torch.baddbmm(c["bhh"], h.view(s, L, H).transpose(0, 1), c["whh"]).unbind(0)
-        inp = torch.cat([torch.addcmul(shift, x, scale), onehot], 1)  # [norm(x), onehot(k)]
+        parts = [torch.addcmul(shift, x, scale), onehot]  # [norm(x), onehot(k)]
+        if self.context_dim:
+            c_scale, c_shift = c["context"]
+            parts.append(torch.addcmul(c_shift, self._check_context(context, x), c_scale))
+        inp = torch.cat(parts, 1)
         outs = []
         for layer in range(L):
             gi = torch.addmm(c["bih"][layer], inp, c["wih"][layer])
@@ -296,18 +361,23 @@ class GRUWorldModel(TransitionModel):
 
     # ------------------------------------------------------------------ sequences
     def predict_normalized_delta(
-        self, x: torch.Tensor, block: torch.Tensor, is_init: torch.Tensor | None = None
+        self,
+        x: torch.Tensor,
+        block: torch.Tensor,
+        is_init: torch.Tensor | None = None,
+        context: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Normalised increments ``[B, T, D]`` for teacher-forced sequences ``x`` ``[B, T, D]``.
 
         ``block`` is ``[B]`` or ``[B, T]`` (constant along a row); the hidden state starts at zero at
-        ``t = 0`` and wherever ``is_init`` ``[B, T]`` (or ``[B, T, 1]``) is ``True``.
+        ``t = 0`` and wherever ``is_init`` ``[B, T]`` (or ``[B, T, 1]``) is ``True``; ``context``
+        ``[B, T, context_dim]`` for a model with a receiver context.
         """
         b, t, _ = x.shape
         block = block.long()
         if block.dim() == 1:
             block = block.unsqueeze(1).expand(b, t)
-        inp = self._inputs(x, block)  # [B, T, D + K]
+        inp = self._inputs(x, block, context)  # [B, T, D + K (+ U)]
         if is_init is not None and is_init.dim() == 3:
             is_init = is_init.squeeze(-1)
         if is_init is None or t < 2 or not bool(is_init[:, 1:].any()):
@@ -322,33 +392,43 @@ class GRUWorldModel(TransitionModel):
         out, _ = self.gru(packed)  # causal: the zero padding at segment ends changes nothing before
         return self.head(out[seg, pos]).reshape(b, t, -1)
 
-    def hidden_after(self, x: torch.Tensor, block: torch.Tensor) -> torch.Tensor:
-        """Filter-format hidden state ``[B, L*H]`` after reading ``x`` ``[B, T, D]`` from a zero state."""
+    def hidden_after(
+        self, x: torch.Tensor, block: torch.Tensor, context: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Filter-format hidden state ``[B, L*H]`` after reading ``x`` ``[B, T, D]`` (and ``context``
+        ``[B, T, context_dim]``) from a zero state."""
         b, t, _ = x.shape
         if t == 0:
             return x.new_zeros(b, self.hidden_dim)
         block = block.long()
         if block.dim() == 1:
             block = block.unsqueeze(1).expand(b, t)
-        _, hn = self.gru(self._inputs(x, block))
+        _, hn = self.gru(self._inputs(x, block, context))
         return hn.transpose(0, 1).reshape(b, self.hidden_dim)
 
     def forward_sequence(
-        self, x: torch.Tensor, block: torch.Tensor, is_init: torch.Tensor | None = None
+        self,
+        x: torch.Tensor,
+        block: torch.Tensor,
+        is_init: torch.Tensor | None = None,
+        context: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Teacher-forced next-state predictions ``[B, T, D]`` (hidden reset where ``is_init``)."""
         block = block.long()
         bt = block.unsqueeze(1).expand(x.shape[:2]) if block.dim() == 1 else block
-        return x + self._delta(self.predict_normalized_delta(x, block, is_init), bt)
+        return x + self._delta(self.predict_normalized_delta(x, block, is_init, context), bt)
 
     forward = forward_sequence
 
     def as_tensordict_module(
         self,
-        in_keys: Sequence = (("stream", "x"), ("stream", "block"), ("stream", "is_init")),
+        in_keys: Sequence | None = None,
         out_key=("stream", "x_pred"),
     ) -> TensorDictModule:
         """A :class:`~tensordict.nn.TensorDictModule` running :meth:`forward_sequence` on ``[B, T]`` data.
+
+        ``in_keys`` default: ``("stream", "x")``, ``("stream", "block")``, ``("stream", "is_init")``
+        and, for a model with a receiver context, ``("stream", "context")``.
 
         Example:
             >>> import torch
@@ -360,7 +440,11 @@ class GRUWorldModel(TransitionModel):
             >>> m(td)["stream", "x_pred"].shape
             torch.Size([2, 3, 2])
         """
+        if in_keys is None:
+            in_keys = [("stream", "x"), ("stream", "block"), ("stream", "is_init")]
+            in_keys += [("stream", "context")] if self.context_dim else []
         return TensorDictModule(self, in_keys=list(in_keys), out_keys=[out_key])
 
     def extra_repr(self) -> str:
-        return f"block_sizes={self.block_sizes}"
+        extra = f", context_dim={self.context_dim}" if self.context_dim else ""
+        return f"block_sizes={self.block_sizes}{extra}"

@@ -9,6 +9,9 @@
   ORs a slice-start marker into the stored ``init_key`` entry (it only does so when the storage
   carries that entry, hence ``("stream", "is_init")`` in the data); the GRU starts from a zero hidden
   state at each slice start (and at every episode start, the paper's reset on termination).
+* **Receiver context** (``context=True``, data from ``collect_streams(..., context=True)``): the model
+  also reads ``("stream", "context")``, normalised with training-split statistics; every function here
+  passes it along when the model has one.
 * **Loss**: MSE of the normalised increment, ``mean((Δ̂ - Δ)/σ_Δ)²`` over valid (unpadded) features.
 * **Normalised MSE** (the paper's convergence metric), per component ``(k, d)``::
 
@@ -95,6 +98,19 @@ def _stats(data: TensorDictBase, k: int, d: int):
     return out
 
 
+def _context(model: GRUWorldModel, data: TensorDictBase) -> torch.Tensor | None:
+    """The data's receiver context if the model reads one (a clear error if the data has none)."""
+    if not model.context_dim:
+        return None
+    ctx = data.get(("stream", "context"), None)
+    if ctx is None:
+        raise ValueError(
+            "the world model reads a receiver context but the data has no ('stream', 'context'): "
+            "collect it with collect_streams(..., context=True)."
+        )
+    return ctx
+
+
 @torch.no_grad()
 def evaluate_world_model(model: GRUWorldModel, data: TensorDictBase) -> dict[str, torch.Tensor]:
     """Teacher-forced one-step errors over whole episodes: ``{"nmse": [K, D], "mse": [K, D]}``.
@@ -113,7 +129,13 @@ def evaluate_world_model(model: GRUWorldModel, data: TensorDictBase) -> dict[str
     if x.shape[0] == 0:
         zeros = torch.zeros(model.k, model.d)
         return {"nmse": zeros, "mse": zeros.clone(), "count": torch.zeros(model.k)}
-    pred = model.forward_sequence(x.unsqueeze(0), block.unsqueeze(0), init.unsqueeze(0))[0]
+    ctx = _context(model, data)
+    pred = model.forward_sequence(
+        x.unsqueeze(0),
+        block.unsqueeze(0),
+        init.unsqueeze(0),
+        None if ctx is None else ctx.unsqueeze(0),
+    )[0]
     err = pred - xn
     nerr = err / model.delta_std[block]
     valid = model.valid[block]
@@ -147,6 +169,7 @@ def open_loop_error(
     x, xn = data["stream", "x"], data["next", "stream", "x"]
     block = data["stream", "block"].long()
     init = data["stream", "is_init"].reshape(-1).bool().clone()
+    ctx = _context(model, data)
     sq, count = torch.zeros(model.k, model.d), torch.zeros(model.k)
     if x.shape[0]:
         init[0] = True
@@ -155,6 +178,10 @@ def open_loop_error(
         px = x.new_zeros(n_seg, length, model.d)
         pn = x.new_zeros(n_seg, length, model.d)
         px[seg, pos], pn[seg, pos] = x, xn
+        pc = None
+        if ctx is not None:
+            pc = x.new_zeros(n_seg, length, model.context_dim)
+            pc[seg, pos] = ctx
         blk = torch.zeros(n_seg, dtype=torch.long)
         blk[seg] = block
         lengths = torch.bincount(seg, minlength=n_seg)
@@ -163,10 +190,11 @@ def open_loop_error(
             if not bool(sel.any()):
                 continue
             b = blk[sel]
-            h = model.hidden_after(px[sel, :t0], b)
+            c = None if pc is None else pc[sel]
+            h = model.hidden_after(px[sel, :t0], b, None if c is None else c[:, :t0])
             xs = px[sel, t0]
-            for _ in range(horizon):
-                xs, h = model.step(xs, h, b)
+            for i in range(horizon):
+                xs, h = model.step(xs, h, b, None if c is None else c[:, t0 + i])
             err = torch.where(model.valid[b], xs - pn[sel, t0 + horizon - 1], 0.0)
             sq.index_add_(0, b, err**2)
             count.index_add_(0, b, torch.ones_like(b, dtype=torch.float32))
@@ -209,6 +237,7 @@ def train_world_model(
     exp_name: str = "world_model",
     progress: bool = True,
     model: GRUWorldModel | None = None,
+    context: bool = False,
 ) -> tuple[GRUWorldModel, dict]:
     """Train a :class:`GRUWorldModel` on the stream transitions of ``buffer`` (see module docstring).
 
@@ -237,6 +266,8 @@ def train_world_model(
             and ``log_dir`` is given, a ``CSVLogger(exp_name, log_dir)`` is created.
         progress: show a tqdm bar over epochs.
         model: continue training this model (its normalisation is kept) instead of a new one.
+        context: a new model reads the receiver context ``("stream", "context")`` of the data
+            (``collect_streams(..., context=True)``); see :mod:`torchrl_delay.filtering.models`.
 
     Returns:
         ``(model, history)``: the best model (eval mode, ``q`` set) and a JSON-able dict with the
@@ -256,8 +287,18 @@ def train_world_model(
     if open_loop_steps < 0 or open_loop_steps >= slice_len:
         raise ValueError("open_loop_steps must be in [0, slice_len).")
     fresh = model is None
+    context_dim = 0
+    if context:
+        if ("stream", "context") not in data.keys(True):
+            raise ValueError(
+                "context=True needs ('stream', 'context') in the data: collect it with "
+                "collect_streams(..., context=True)."
+            )
+        context_dim = data["stream", "context"].shape[-1]
     if model is None:
-        model = GRUWorldModel(sizes, hidden_size=hidden_size, num_layers=num_layers)
+        model = GRUWorldModel(
+            sizes, hidden_size=hidden_size, num_layers=num_layers, context_dim=context_dim
+        )
     elif list(model.block_sizes) != list(sizes):
         raise ValueError(f"model blocks {model.block_sizes} do not match the layout's {sizes}.")
     d = data["stream", "x"].shape[-1]
@@ -270,6 +311,9 @@ def train_world_model(
         raise ValueError("no training data after the split: collect more episodes.")
     if fresh:
         model.set_normalization(*_stats(train_td, model.k, model.d))
+        if model.context_dim:
+            ctx = train_td["stream", "context"]
+            model.set_context_normalization(ctx.mean(0), ctx.std(0))
     eval_val = val_td if val_td.shape[0] else train_td
     if logger is None and log_dir is not None:
         from torchrl.record.loggers.csv import CSVLogger
@@ -396,7 +440,8 @@ def _loss(
     x, xn = s["stream", "x"], s["next", "stream", "x"]
     block = s["stream", "block"].long()
     is_init = s.get(("stream", "is_init"), None)
-    dn = model.predict_normalized_delta(x, block, is_init)
+    ctx = _context(model, s)
+    dn = model.predict_normalized_delta(x, block, is_init, ctx)
     target = model.normalize_delta(xn - x, block)
     weight = model.valid[block].to(x.dtype)
     mask = s.get(("collector", "mask"), None)
@@ -407,10 +452,10 @@ def _loss(
         # slices never cross episodes: is_init only at t = 0, so the prefix is one sequence
         t0 = x.shape[1] - open_loop_steps
         b = block[:, 0]
-        h = model.hidden_after(x[:, :t0], b)
+        h = model.hidden_after(x[:, :t0], b, None if ctx is None else ctx[:, :t0])
         xs, ol, wsum = x[:, t0], x.new_zeros(()), x.new_zeros(())
         for k in range(open_loop_steps):
-            xs, h = model.step(xs, h, b)
+            xs, h = model.step(xs, h, b, None if ctx is None else ctx[:, t0 + k])
             err = (xs - xn[:, t0 + k]) / (model.delta_std[b] * (k + 1))
             w = weight[:, t0 + k]
             ol = ol + (err**2 * w).sum()
