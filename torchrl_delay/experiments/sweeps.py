@@ -211,7 +211,11 @@ def summary_table(out_root: str) -> str:
         rho = recovery_by_delay(rows)
         task = _label(rows, path)
         cells = []
+        ran = {r["method"] for r in rows}
         for m, _ in methods:
+            if m not in ran:  # a run without this method (e.g. a world-model ablation)
+                cells.append("n/a")
+                continue
             r = rho.get(m, {})
             mean = [v for d, v in r.items() if 2 <= d <= 12 and not math.isnan(v)]
             cells.append(
