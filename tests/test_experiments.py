@@ -481,7 +481,7 @@ def test_merge_runs_split_over_seeds_gives_the_single_run(sequential_rows, tmp_p
     runner.merge_runs(first, second)  # merging a run again is a no-op
     assert _csv_rows(first) == sequential_rows
 
-    # split over settings: fixed delays come first, by delay, then the other settings
+    # split over settings: the settings in the order first seen
     both = tmp_path / "fixed2_both_seeds"
     shutil.copytree(first, both)
     (both / "settings.json").write_text(json.dumps({**merged, "settings": ["fixed:2"]}))
@@ -490,10 +490,19 @@ def test_merge_runs_split_over_seeds_gives_the_single_run(sequential_rows, tmp_p
     )
     rows = runner.merge_runs(first, both)
     settings = json.loads((first / "settings.json").read_text())["settings"]
-    assert settings == ["fixed:2", TINY["settings"][0]]
+    assert settings == [TINY["settings"][0], "fixed:2"]
     assert [(r["seed"], r["setting"]) for r in rows[:3]] == [
-        (0, "fixed:2"),
-        (0, "fixed:2"),
         (0, TINY["settings"][0]),
+        (0, TINY["settings"][0]),
+        (0, "fixed:2"),
     ]
     assert len(rows) == 8 and "| fixed:2 |" in (first / "table.md").read_text()
+    # a sweep of plain fixed delays (split over delays) is ordered by delay
+    for name in ("fixed:9", "fixed:3"):
+        shutil.copytree(second, tmp_path / name)
+        (tmp_path / name / "settings.json").write_text(json.dumps({**config, "settings": [name]}))
+        text = (tmp_path / name / "results.csv").read_text()
+        (tmp_path / name / "results.csv").write_text(text.replace(TINY["settings"][0], name))
+    runner.merge_runs(tmp_path / "fixed:9", tmp_path / "fixed:3")
+    merged = json.loads((tmp_path / "fixed:9" / "settings.json").read_text())
+    assert merged["settings"] == ["fixed:3", "fixed:9"] and merged["seeds"] == [1]

@@ -404,7 +404,8 @@ def merge_runs(out_dir, *others) -> list[dict]:
     and the execution keys; a job that two runs both computed (e.g. ``undelayed`` of a seed, which
     every run of that seed evaluates) must give exactly the same numbers, a check that the runs are
     the same computation. The merged grid must be complete (every method × setting × seed). The
-    settings are ordered fixed delays first (by delay), then the others in the order first seen.
+    settings keep the order they are first seen in (``out_dir``'s first), except that a sweep of plain
+    fixed delays is sorted by delay.
     ``results.csv``, ``settings.json``, ``table.md`` (elapsed time: the sum of the runs') and the
     plot of ``out_dir`` are re-written; ``others`` are not touched. Returns the merged rows.
 
@@ -443,14 +444,9 @@ def merge_runs(out_dir, *others) -> list[dict]:
     seen: list[str] = []
     for config, _, _ in runs:
         seen += [s for s in config["settings"] if s not in seen]
-    settings = sorted(
-        seen,
-        key=lambda s: (
-            parse_setting(s).fixed_delay is None,
-            parse_setting(s).fixed_delay or 0,
-            seen.index(s),
-        ),
-    )
+    settings = seen
+    if all(parse_setting(s).fixed_delay is not None for s in seen):  # a delay sweep: by delay
+        settings = sorted(seen, key=lambda s: parse_setting(s).fixed_delay)
     seeds = sorted({int(s) for config, _, _ in runs for s in config["seeds"]})
     config = {**base, "settings": settings, "seeds": seeds}
     grid = [(config["task"], m, setting.name, seed) for m, setting, seed in _jobs(config)]
