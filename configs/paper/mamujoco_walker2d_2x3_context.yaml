@@ -1,4 +1,4 @@
-# Experiment a (fixed delays 0, 2, ..., 12; run with seeds 0-3 x 50 episodes) for mamujoco/Walker2d-2x3 with a world model with a
+# Experiment a (fixed delays 0, 2, ..., 12; 8 seeds x 50 episodes, run as seeds 0-3, 4-5, 6-7 and joined with --merge) for mamujoco/Walker2d-2x3 with a world model with a
 # receiver context (each agent's own joints and the torso's state at the step's two stamps; torchrl_delay.filtering.models),
 # trained on the same delay-free rollouts of the shipped policy as mamujoco_Walker2d-2x3.pt:
 # python benchmarks/train_world_model.py --task mamujoco/Walker2d-2x3 --policy results/policies/mappo_mamujoco_walker2d_2x3.pt \
