@@ -29,6 +29,16 @@ context is their concatenation in this order:
 
 A model with ``context_dim > 0`` and no ``known_inputs`` of its own reads ``("local",)``.
 
+*Joint receiver models* (:attr:`TransitionModel.joint`): a per-block model predicts each block
+from its own history; when blocks are coupled (MPE Tag's prey flees from the predators, which are
+other blocks of the same receiver) nothing in one block's stream says where it goes. A joint model's
+stream is one (environment, receiver): ``x`` ``[S, C]`` is the receiver's whole communicated vector
+(every block, absolute frame, layout order), ``block`` is 0, and one step predicts every block from
+all of them. *Decision*: a flag on the one interface, not a sibling class, because the filter's
+recursion is the same (elementwise Kalman on a diagonal covariance): only the streams differ, and
+each block's packet updates only that block's features at its own stamp. Models without their own
+notion of blocks (:class:`ZeroOrderHold`, :class:`DampedKinematic`) work either way.
+
 * :class:`ZeroOrderHold`: ``x_next = x`` (what the stale view does, with a covariance).
 * :class:`DampedKinematic`: the paper's "naive Kalman": ``x_next = x + γ (x - x_prev)``, the velocity
   taken from the model's previous input (its hidden state), damped by ``γ`` per step.
@@ -69,6 +79,9 @@ class TransitionModel(nn.Module):
     context_dim: int = 0
     #: What the context holds, in order (``"local"``, ``"action"``); empty: the model reads none.
     known_inputs: tuple[str, ...] = ()
+    #: ``True``: one stream per receiver holding every block (``x`` ``[S, C]``); ``False``: one
+    #: stream per block (see the module docstring).
+    joint: bool = False
     #: The group layout a learned model was trained for (``ObservationLayout.identity()`` of its
     #: group, set by the world-model checkpoint loader); the filter refuses another layout. ``None``:
     #: a model that works on any layout (the models of this module).
@@ -189,6 +202,7 @@ class DtypeCast(TransitionModel):
         self.context_dim = model.context_dim
         self.known_inputs = known_inputs_of(model)
         self.layout_identity = model.layout_identity
+        self.joint = bool(getattr(model, "joint", False))
 
     def _in(self, x: torch.Tensor | None) -> torch.Tensor | None:
         return None if x is None or self.dtype is None else x.to(self.dtype)

@@ -176,31 +176,65 @@ Output = Literal["variance", "age", "error"]
 
 
 class StreamLayout:
-    """Block ⇄ stream re-indexing for one group: ``[.., C]`` ⇄ ``[.., K, D]`` (``D`` = largest block).
+    """Block ⇄ stream re-indexing for one group: ``[.., C]`` ⇄ ``[.., K, D]``.
 
-    Shared by the filter, the Q calibration and the world model, so all three see streams alike.
+    Per-block streams (the default) hold one block each, padded to the largest block ``D``; with
+    ``joint=True`` a receiver's stream holds its whole communicated vector (``K = 1``, ``D = C``,
+    no padding) for a joint receiver model (:attr:`TransitionModel.joint
+    <torchrl_delay.filtering.models.TransitionModel.joint>`). ``blocks`` is the number of layout
+    blocks one stream holds (1 or the group's ``K``) and ``feature_block`` ``[D]`` the block
+    (within its stream) of each state feature, so a per-block packet mask ``[..., blocks]`` becomes a
+    per-feature one with :meth:`features`. Shared by the filter, the Q calibration and the world
+    model, so all three see streams alike.
 
     Example:
         >>> from torchrl_delay.layouts import get_layout
         >>> s = StreamLayout(get_layout("vmas/balance")["agents"])
         >>> (s.k, s.d), s.to_streams(torch.zeros(5, 12)).shape
         ((2, 6), torch.Size([5, 2, 6]))
+        >>> j = StreamLayout(get_layout("vmas/balance")["agents"], joint=True)
+        >>> (j.k, j.d, j.blocks), j.feature_block.tolist()
+        ((1, 12, 2), [0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1])
     """
 
-    def __init__(self, g: GroupLayout) -> None:
+    def __init__(self, g: GroupLayout, joint: bool = False) -> None:
         sizes = g.block_sizes
-        self.k, self.d = len(sizes), max(sizes)
-        index = torch.full(
-            (self.k, self.d), g.comm_dim, dtype=torch.long
-        )  # pad -> an extra zero column
+        self.joint = bool(joint)
+        feature_block = torch.zeros(g.comm_dim, dtype=torch.long)
         for k, sl in enumerate(g.block_slices):
-            index[k, : sl.stop - sl.start] = torch.arange(sl.start, sl.stop)
+            feature_block[sl] = k
+        if self.joint:
+            self.k, self.d, self.blocks = 1, g.comm_dim, len(sizes)
+            index = torch.arange(g.comm_dim).view(1, -1)
+            self.feature_block = feature_block
+        else:
+            self.k, self.d, self.blocks = len(sizes), max(sizes), 1
+            index = torch.full(
+                (self.k, self.d), g.comm_dim, dtype=torch.long
+            )  # pad -> an extra zero column
+            for k, sl in enumerate(g.block_slices):
+                index[k, : sl.stop - sl.start] = torch.arange(sl.start, sl.stop)
+            self.feature_block = torch.zeros(self.d, dtype=torch.long)
         self.index = index.view(-1)
         self.valid = (index < g.comm_dim).view(-1)
         self.valid_index = self.valid.nonzero().squeeze(-1)  # positions in [K*D] of the C features
-        self.equal = len(set(sizes)) == 1
+        self.equal = self.joint or len(set(sizes)) == 1
         self.period = self.to_streams(g.comm_period)  # [K, D], 0 for non-circular (and padding)
         self.circular = bool((self.period > 0).any())
+
+    def features(self, block_mask: torch.Tensor) -> torch.Tensor:
+        """A per-block mask ``[..., blocks]`` as a per-feature one ``[..., D]``."""
+        if self.blocks == 1:
+            return block_mask.expand(*block_mask.shape[:-1], self.d)
+        return block_mask.index_select(-1, self.feature_block.to(block_mask.device))
+
+    def block_any(self, feature_mask: torch.Tensor) -> torch.Tensor:
+        """``[..., D]`` → ``[..., blocks]``: whether any feature of each block is set."""
+        if self.blocks == 1:
+            return feature_mask.any(-1, keepdim=True)
+        out = feature_mask.new_zeros(*feature_mask.shape[:-1], self.blocks, dtype=torch.float32)
+        index = self.feature_block.to(feature_mask.device)
+        return out.index_add_(-1, index, feature_mask.float()) > 0
 
     def to_streams(self, comm: torch.Tensor) -> torch.Tensor:
         """``[..., C]`` → ``[..., K, D]``."""
@@ -220,7 +254,8 @@ class StreamLayout:
 
 
 class _FilterState:
-    """Per-group trajectory ring ``[R, S, ...]`` (``R = M + 1`` stamps, ``S = N·A·K`` streams)."""
+    """Per-group trajectory ring ``[R, S, ...]`` (``R = M + 1`` stamps, ``S = N·A·K`` per-block
+    streams or ``S = N·A`` joint ones, each holding ``blocks`` layout blocks)."""
 
     def __init__(
         self,
@@ -236,6 +271,7 @@ class _FilterState:
         local: int = 0,
         action: int = 0,
         commands: int = 0,
+        blocks: int = 1,
     ) -> None:
         r, s = m + 1, n * a * k
         # receiver context: the receivers' local features at every stamp [R, N*A, L] (L = 0: none)
@@ -253,14 +289,16 @@ class _FilterState:
         self.P = torch.zeros(r, s, d, device=device, dtype=dtype)
         self.h = torch.zeros(r, s, h, device=device, dtype=dtype)
         self.z = torch.zeros(r, s, d, device=device, dtype=dtype)
-        self.zmask = torch.zeros(r, s, dtype=torch.bool, device=device)
+        self.zmask = torch.zeros(r, s, dtype=torch.bool, device=device)  # any packet at the stamp
+        # joint streams: which features hold a packet at each stamp (their block's packet arrived)
+        self.zfeat = torch.zeros(r, s, d, dtype=torch.bool, device=device) if blocks > 1 else None
         # rollout="propagated": the frozen affine map of the model step that produced each stamp
         # (offset b; Jacobian diagonal J, allocated on first use by a model that gives one)
         self.b = torch.zeros(r, s, d, device=device, dtype=dtype) if propagated else None
         self.J: torch.Tensor | None = None
-        self.newest = torch.zeros(
-            s, dtype=torch.long, device=device
-        )  # stamp of the newest packet used
+        # stamp of the newest packet used, per (stream, block of the stream): [S * blocks]
+        self.newest = torch.zeros(s * blocks, dtype=torch.long, device=device)
+        self.blocks = blocks
         self.ring = 0  # slot of the current stamp
         self.t = torch.zeros(s, dtype=torch.long, device=device)  # current stamp of each stream
         self.held: tuple[torch.Tensor, torch.Tensor] | None = None  # horizon: last shown (x, P)
@@ -269,6 +307,7 @@ class _FilterState:
         self.model_steps = 0  # stream-steps of the transition model (the GRU's work)
         self.propagated_steps = 0  # stream-steps re-walked with a frozen affine map (no model)
         self.stream_steps = 0  # stream-control-steps filtered
+        self.receiver_steps = 0  # receiver-control-steps filtered (N·A per control step)
         # Per-stream constants, built once (see BeliefFilter._constants).
         self.const: dict[str, torch.Tensor | None] = {}
 
@@ -405,7 +444,10 @@ class BeliefFilter(Transform):
         )
         self.outputs = tuple(outputs)
         self.keys = keys or ChannelKeys()
-        self._streams = {g.group: StreamLayout(g) for g in layout.groups}
+        self._streams = {
+            g.group: StreamLayout(g, joint=bool(getattr(models[g.group], "joint", False)))
+            for g in layout.groups
+        }
         self._Q: dict = {}
         for g in layout.groups:
             st = self._streams[g.group]
@@ -425,6 +467,9 @@ class BeliefFilter(Transform):
                 raise TypeError(
                     f"process noise for group {g.group!r} must be a float or a tensor, got {q!r}."
                 ) from None
+            if st.joint and tuple(q.shape) == (g.n_blocks, max(g.block_sizes)):
+                # a per-block [K, D] noise for a joint model: the same value per feature
+                q = StreamLayout(g).to_comm(q).view(1, -1)
             try:
                 q = q.expand(st.k, st.d).clone()
             except RuntimeError:
@@ -612,7 +657,8 @@ class BeliefFilter(Transform):
         return self._cast[key]
 
     def _read(self, g: GroupLayout, td: TensorDictBase):
-        """Packets as streams: z ``[M, S, D]``, mask ``[M, S]``, step ``[N]``, and the shapes."""
+        """Packets as streams: z ``[M, S, D]``, the per-block mask ``[M, S, blocks]``, step ``[N]``,
+        and the shapes."""
         pk = key_tuple(g.key(self.keys.packets))
         value = td.get((*pk, "value"), None)
         if value is None:
@@ -628,7 +674,7 @@ class BeliefFilter(Transform):
         streams = self._streams[g.group]
         z = streams.to_streams(value)  # [N, A, M, K, D]
         z = z.permute(2, 0, 1, 3, 4).reshape(m, n * a * streams.k, streams.d)
-        zmask = mask.permute(2, 0, 1, 3).reshape(m, n * a * streams.k)
+        zmask = mask.permute(2, 0, 1, 3).reshape(m, n * a * streams.k, streams.blocks)
         t = step.reshape(n, a)[:, 0]
         return z, zmask, t, (n, a, m)
 
@@ -654,9 +700,10 @@ class BeliefFilter(Transform):
             streams = self._streams[g.group]
             q, R = self._noise(g, z.device, z.dtype, n, a)
             x0 = z[-1]  # the reset packet (stamp 0) sits in the newest window slot
-            # A non-finite reset packet starts the stream at 0 with the largest covariance, so the
+            # A non-finite reset packet starts its block at 0 with the largest covariance, so the
             # first valid packet is trusted fully; it is counted like any skipped packet.
-            bad = ~torch.isfinite(x0).all(-1, keepdim=True)
+            bad_block = streams.block_any(~torch.isfinite(x0))  # [S, blocks]
+            bad = streams.features(bad_block)
             x0 = torch.where(bad, torch.zeros_like(x0), x0)
             P0 = torch.where(bad, self.covariance_cap * q, R)
             h0 = self._stepper(g, z.dtype).init_hidden(x0)
@@ -675,6 +722,7 @@ class BeliefFilter(Transform):
                     local=g.local_index.numel() if "local" in self._inputs[g.group] else 0,
                     action=self._action_dim[g.group],
                     commands=self.lookahead,
+                    blocks=streams.blocks,
                 )
                 self._state[g.group] = st
                 env_mask = torch.ones(n, dtype=torch.bool, device=z.device)
@@ -686,7 +734,7 @@ class BeliefFilter(Transform):
             s1 = smask.view(-1, 1)
             st.x[p] = torch.where(s1, x0, st.x[p])
             st.P[p] = torch.where(s1, P0, st.P[p])
-            st.skipped += int((bad.squeeze(-1) & smask).sum())
+            st.skipped += int((bad_block & smask.view(-1, 1)).sum())
             st.h[p] = torch.where(s1, h0, st.h[p])
             e1 = env_mask.repeat_interleave(a).view(-1, 1)
             if st.u is not None:
@@ -698,7 +746,9 @@ class BeliefFilter(Transform):
             if st.commands is not None:  # no command in flight at an episode start
                 st.commands = st.commands.masked_fill(e1.view(1, -1, 1), 0)
             st.zmask &= ~smask.view(1, -1)
-            st.newest = st.newest.masked_fill(smask, 0)
+            if st.zfeat is not None:
+                st.zfeat &= ~smask.view(1, -1, 1)
+            st.newest = st.newest.masked_fill(smask.repeat_interleave(streams.blocks), 0)
             st.t = st.t.masked_fill(smask, 0)
             self._write(g, st, tensordict_reset, n, a)
         return tensordict_reset
@@ -778,9 +828,11 @@ class BeliefFilter(Transform):
         }
         return st.const
 
-    def _update(self, x, P, z, c, sel):
+    def _update(self, x, P, z, c, sel, features=None):
         """Kalman update (H = I, elementwise) of the streams ``sel`` that hold a packet; standalone
-        mode resets to it. Circular features wrap the innovation (continuous, unwrapped state)."""
+        mode resets to it. Circular features wrap the innovation (continuous, unwrapped state).
+        ``features`` ``[S', D]`` (joint streams): only the features whose block holds a packet at
+        this stamp are updated, the others keep their prediction."""
 
         if sel is None:
 
@@ -807,11 +859,15 @@ class BeliefFilter(Transform):
             circ = pick("circ")
             innovation = torch.where(circ, wrapped, innovation)
         if self.mode == "standalone":
-            return x + innovation, pick("R").expand_as(P).clone()
-        pe = P + pick("e")
-        gain = pe / (pe + pick("R"))
-        # the same operation order as the textbook form (bit-compatible with the reference)
-        return x + gain * innovation, (1 - gain) * P
+            x_new, P_new = x + innovation, pick("R").expand_as(P).clone()
+        else:
+            pe = P + pick("e")
+            gain = pe / (pe + pick("R"))
+            # the same operation order as the textbook form (bit-compatible with the reference)
+            x_new, P_new = x + gain * innovation, (1 - gain) * P
+        if features is None:
+            return x_new, P_new
+        return torch.where(features, x_new, x), torch.where(features, P_new, P)
 
     @torch.no_grad()
     def _advance(
@@ -837,10 +893,10 @@ class BeliefFilter(Transform):
         * positions with no packet among the walked streams skip the update maths; the small per-
           position counts come to the host in one transfer per control step.
         """
-        z, zmask, t, (_, a, m) = self._read(g, td)
+        z, bmask, t, (_, a, m) = self._read(g, td)
         dev, r = z.device, m + 1
         c = self._constants(g, st, dev, z.dtype)
-        s_all = zmask.shape[1]
+        s_all = z.shape[1]
         model = self._stepper(g, z.dtype)
         # the ring advances to the current stamp; window position i <-> ring slot (p - (m-1) + i) % r
         st.ring = p = (st.ring + 1) % r
@@ -850,9 +906,60 @@ class BeliefFilter(Transform):
             st.u[p] = self._local(g, td, st.shape[0], a).to(z.dtype)
         if st.act is not None:  # the receivers' executed actions from stamp t - 1 to t
             st.act[p] = action.to(z.dtype)
-        # Store this step's packets at their stamps. Sparse: a few packets per stream arrive out of
-        # the M window slots, so only those are checked and moved (window -> ring index).
-        d = z.shape[-1]
+        if st.zfeat is None:
+            zmask = self._store_streams(st, c, p, z, bmask.squeeze(-1))
+            bmask = zmask.unsqueeze(-1)
+            held = None
+        else:
+            st.zfeat[p] = False
+            held = st.zmask.index_select(0, c["slot_index"][p])  # [M, S] before this step
+            zmask, bmask = self._store_joint(st, self._streams[g.group], c, p, z, bmask)
+        pos = c["pos"].view(m, 1)  # window positions
+        ks = a * st.shape[2]
+        t_s = t.repeat_interleave(ks)  # [S] episode step of each stream
+        st.t = t_s
+        # newest packet per (stream, block) and oldest new packet per stream, as uint8 maxima over
+        # the window (a reduction over the leading dim vectorises; argmax over it is ~10x slower at
+        # 6k streams)
+        b8 = bmask.view(torch.uint8)
+        last = (b8 * c["pos1"].view(m, 1, 1)).amax(0).view(-1)  # 1-based newest position, 0: none
+        t_b = t_s if st.blocks == 1 else t_s.repeat_interleave(st.blocks)
+        st.newest = torch.maximum(st.newest, torch.where(last > 0, t_b - m + last, -1))
+        z8 = zmask.view(torch.uint8)
+        # per stream: own oldest new packet (m: none), first position with a stamp > 0, walk start
+        own_first = m - (z8 * c["rpos"]).amax(0).long()
+        lo_s = (m - t_s).clamp_min(0)
+        start = torch.maximum(own_first.clamp_max(m - 1), lo_s)  # [S]
+        # the start holds a packet of an older stamp: its prediction is stored (the current stamp's
+        # entry is new: always predicted). A joint stream's stamp may already hold another block's
+        # packet from an earlier step: its entry is then updated, not the prediction, and is
+        # re-predicted (per-block streams get one packet per stamp, so never).
+        cached = (start == own_first) & (start < m - 1)
+        if held is not None:
+            cached &= ~held.gather(0, start.view(1, -1)).squeeze(0)
+        active = pos >= start.view(1, -1)  # [M, S]
+        run = active & ~(cached.view(1, -1) & (pos == start.view(1, -1)))
+        has_z = active & st.zmask.index_select(0, c["slot_index"][p])
+        counts = torch.stack([active.sum(1), run.sum(1), has_z.sum(1)]).tolist()  # one host sync
+        st.stream_steps += s_all
+        st.receiver_steps += st.shape[0] * st.shape[1]
+        trace = self.trace_model_batches
+        # the identity Jacobian (the default) needs no call
+        has_jac = type(model).jacobian_diag is not TransitionModel.jacobian_diag
+        model.prepare()
+        try:
+            self._walk(st, model, c, counts, slots, run, has_z, has_jac, trace)
+        finally:
+            model.release()
+
+    @staticmethod
+    def _store_streams(st: _FilterState, c: dict, p: int, z, zmask) -> torch.Tensor:
+        """Store this step's packets of per-block streams at their stamps; returns the mask of
+        those kept ``[M, S]`` (NaN/inf packets are skipped and counted).
+
+        Sparse: a few packets per stream arrive out of the M window slots, so only those are checked
+        and moved (window -> ring index)."""
+        s_all, d = z.shape[1], z.shape[-1]
         arrived = zmask.reshape(-1).nonzero().squeeze(-1)  # window coordinates i * S + s
         zs = z.reshape(-1, d).index_select(0, arrived)
         # skip packets that carry NaN/inf: they never reach the state (one reduction: a NaN/inf
@@ -868,35 +975,28 @@ class BeliefFilter(Transform):
         ring = arrived + (c["slot_index"][p].index_select(0, i_win) - i_win) * s_all
         st.z.view(-1, d).index_copy_(0, ring, zs)
         st.zmask.view(-1).index_fill_(0, ring, True)
-        pos = c["pos"].view(m, 1)  # window positions
-        ks = a * st.shape[2]
-        t_s = t.repeat_interleave(ks)  # [S] episode step of each stream
-        st.t = t_s
-        # newest and oldest new packet per stream, as uint8 maxima over the window (a reduction over
-        # the leading dim vectorises; argmax over it is ~10x slower at 6k streams)
-        z8 = zmask.view(torch.uint8)
-        last = (z8 * c["pos1"]).amax(0)  # 1-based position of the newest packet, 0: none
-        st.newest = torch.maximum(st.newest, torch.where(last > 0, t_s - m + last, -1))
-        # per stream: own oldest new packet (m: none), first position with a stamp > 0, walk start
-        own_first = m - (z8 * c["rpos"]).amax(0).long()
-        lo_s = (m - t_s).clamp_min(0)
-        start = torch.maximum(own_first.clamp_max(m - 1), lo_s)  # [S]
-        # the start holds a packet of an older stamp: its prediction is stored (the current stamp's
-        # entry is new: always predicted)
-        cached = (start == own_first) & (start < m - 1)
-        active = pos >= start.view(1, -1)  # [M, S]
-        run = active & ~(cached.view(1, -1) & (pos == start.view(1, -1)))
-        has_z = active & st.zmask.index_select(0, c["slot_index"][p])
-        counts = torch.stack([active.sum(1), run.sum(1), has_z.sum(1)]).tolist()  # one host sync
-        st.stream_steps += s_all
-        trace = self.trace_model_batches
-        # the identity Jacobian (the default) needs no call
-        has_jac = type(model).jacobian_diag is not TransitionModel.jacobian_diag
-        model.prepare()
-        try:
-            self._walk(st, model, c, counts, slots, run, has_z, has_jac, trace)
-        finally:
-            model.release()
+        return zmask
+
+    @staticmethod
+    def _store_joint(st: _FilterState, streams: StreamLayout, c: dict, p: int, z, bmask):
+        """Store this step's packets of joint streams: each block's packet at its own stamp, beside
+        the packets of other blocks stored there before. Returns ``(any packet [M, S], per-block
+        mask [M, S, blocks])`` of the packets kept (NaN/inf blocks are skipped and counted).
+
+        *Decision*: dense over the window (``[M, S, C]`` selects), because a receiver's blocks
+        arrive at different stamps and a stamp's stored packets must keep the earlier blocks."""
+        finite = ~streams.block_any(~torch.isfinite(z))  # [M, S, blocks]
+        n_bad = int((bmask & ~finite).sum())
+        if n_bad:
+            st.skipped += n_bad
+            bmask = bmask & finite
+        fmask = streams.features(bmask)  # [M, S, D]
+        slots = c["slot_index"][p]
+        st.z[slots] = torch.where(fmask, z, st.z[slots])
+        st.zfeat[slots] = st.zfeat[slots] | fmask
+        zmask = bmask.any(-1)
+        st.zmask[slots] = st.zmask[slots] | zmask
+        return zmask, bmask
 
     def _walk(self, st, model, c, counts, slots, run, has_z, has_jac, trace) -> None:
         """Re-filter the window positions (see :meth:`_advance`)."""
@@ -949,7 +1049,9 @@ class BeliefFilter(Transform):
                     st.P[slot].index_copy_(0, idx, P_new)
             if n_z:  # Kalman update (in place) of the walked streams holding a packet here
                 if n_z == s_all:
-                    x_new, P_new = self._update(st.x[slot], st.P[slot], st.z[slot], c, None)
+                    x_new, P_new = self._update(
+                        st.x[slot], st.P[slot], st.z[slot], c, None, _at(st.zfeat, slot)
+                    )
                     st.x[slot] = x_new
                     st.P[slot] = P_new
                 elif propagated:
@@ -962,6 +1064,7 @@ class BeliefFilter(Transform):
                         st.z[slot].index_select(0, idx),
                         c,
                         idx,
+                        None if st.zfeat is None else st.zfeat[slot].index_select(0, idx),
                     )
                     st.x[slot].index_copy_(0, idx, x_new)
                     st.P[slot].index_copy_(0, idx, P_new)
@@ -1007,13 +1110,15 @@ class BeliefFilter(Transform):
         full-width and masked like :meth:`_propagate` (the same maths as the gathered update)."""
         x_new, P_new = self._update(st.x[slot], st.P[slot], st.z[slot], c, None)
         sel = has_z_i.unsqueeze(-1)
+        if st.zfeat is not None:
+            sel = sel & st.zfeat[slot]
         st.x[slot] = torch.where(sel, x_new, st.x[slot])
         st.P[slot] = torch.where(sel, P_new, st.P[slot])
 
     # ------------------------------------------------------------------ outputs
     def _write(self, g: GroupLayout, st: _FilterState, td: TensorDictBase, n: int, a: int) -> None:
         streams = self._streams[g.group]
-        x_shown, P_shown = self._shown(st)
+        x_shown, P_shown = self._shown(st, streams.feature_block)
         x_now = x_shown
         if self.lookahead:
             x_shown, P_shown = self._look_ahead(g, st, x_shown, P_shown)
@@ -1027,11 +1132,12 @@ class BeliefFilter(Transform):
         view = g.from_absolute(est.to(obs.dtype), flat_obs).reshape(*lead, obs.shape[-1])
         td.set(g.obs_key, view)
         if "variance" in self.outputs:
-            var = streams.to_comm(P_shown.view(n, a, streams.k, streams.d))
+            # a copy: to_comm may return a view of the filter's ring, which later steps overwrite
+            var = streams.to_comm(P_shown.view(n, a, streams.k, streams.d)).clone()
             td.set(g.key("belief_var"), var.reshape(*lead, -1))
         if "age" in self.outputs:
             t = td.get(g.key(self.keys.step)).reshape(n, a)[:, :1]
-            age = t.unsqueeze(-1) - st.newest.view(n, a, streams.k)
+            age = t.unsqueeze(-1) - st.newest.view(n, a, g.n_blocks)
             td.set(g.key("belief_age"), age.reshape(*lead, -1))
         if "error" in self.outputs:
             truth = td.get(g.key(self.keys.true_observation)).reshape(n, a, -1)
@@ -1039,20 +1145,25 @@ class BeliefFilter(Transform):
             err = g.wrap_difference(now - g.to_absolute(truth))
             td.set(g.key("belief_error"), err.reshape(*lead, -1))
 
-    def _shown(self, st: _FilterState) -> tuple[torch.Tensor, torch.Tensor]:
+    def _shown(
+        self, st: _FilterState, feature_block: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """The estimate and covariance ``[S, D]`` shown now: the current stamp's, or with a
         ``horizon`` the entry at ``min(t, newest + horizon)`` (held once it has left the ring)."""
         p = st.ring
         if self.horizon is None:
             return st.x[p], st.P[p]
         r, s_all, d = st.x.shape
-        lag = (st.t - st.newest - self.horizon).clamp_min(0)  # steps behind now, [S]
+        newest = st.newest.view(s_all, st.blocks)  # [S, blocks] -> per feature [S, D]
+        if st.blocks > 1:
+            newest = newest.index_select(1, feature_block.to(newest.device))
+        lag = (st.t.view(-1, 1) - newest - self.horizon).clamp_min(0)  # steps behind now
         slot = (p - lag.clamp_max(r - 1)) % r
-        index = slot.view(1, s_all, 1).expand(1, s_all, d)
+        index = slot.expand(s_all, d).unsqueeze(0)
         x = st.x.gather(0, index).squeeze(0)
         P = st.P.gather(0, index).squeeze(0)
         if st.held is not None and st.held[0].shape == x.shape:
-            inside = (lag < r).view(-1, 1)
+            inside = lag < r
             x = torch.where(inside, x, st.held[0])
             P = torch.where(inside, P, st.held[1])
         st.held = (x, P)
@@ -1069,12 +1180,15 @@ class BeliefFilter(Transform):
         """Per group: packets skipped because they held NaN or inf, the transition model's work
         (``model_steps``: stream-steps it ran) and ``stream_steps`` (streams x control steps), so
         ``model_steps / stream_steps`` is the average model steps per stream per control step;
+        ``receiver_steps`` (receivers x control steps): ``model_steps / receiver_steps`` is the
+        model's work per receiver and control step, comparable between per-block and joint streams;
         ``propagated_steps``: stream-steps re-walked with a frozen map (``rollout="propagated"``)."""
         return {
             str(g): {
                 "skipped_non_finite": st.skipped,
                 "model_steps": st.model_steps,
                 "stream_steps": st.stream_steps,
+                "receiver_steps": st.receiver_steps,
                 "propagated_steps": st.propagated_steps,
             }
             for g, st in self._state.items()
@@ -1095,6 +1209,11 @@ class BeliefFilter(Transform):
 def _module_key(group) -> str:
     group = group.group if isinstance(group, GroupLayout) else group
     return "__root__" if group is None else str(group)
+
+
+def _at(mask: torch.Tensor | None, slot: int) -> torch.Tensor | None:
+    """``mask[slot]``, or ``None`` without a mask."""
+    return None if mask is None else mask[slot]
 
 
 def _context(st: _FilterState, prev: int, slot: int, action) -> torch.Tensor:
