@@ -12,11 +12,15 @@ import pytest
 import torch
 from test_channel import LAYOUT, ScriptedDelay, ScriptedLoss
 from test_filter import filtered_env, rollout
+from torchrl.envs import Compose
 
-from torchrl_delay.channel import DelayChannel
+from torchrl_delay.channel import DelayChannel, FixedDelay
+from torchrl_delay.envs import make_env
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, ZeroOrderHold
 from torchrl_delay.filtering.models import TransitionModel, known_inputs_of
 from torchrl_delay.filtering.transform import StreamLayout
+from torchrl_delay.layouts import get_layout
+from torchrl_delay.seeding import SeededTransformedEnv
 
 G = LAYOUT["agents"]
 BLOCKS = [G.block_slices[k] for k in range(G.n_blocks)]  # features of each block (C = 3)
@@ -100,8 +104,6 @@ def test_elementwise_model_on_joint_streams_equals_the_per_block_filter(
 
 def test_joint_streams_count_one_model_step_per_receiver_and_stamp():
     """With a fixed delay d a joint receiver re-walks at most d + 1 stamps per control step."""
-    from torchrl_delay.channel import FixedDelay
-
     for d in (3, 6):
         env = filtered_env(DelayChannel(LAYOUT, FixedDelay(d)), JointHold(), process_noise=0.1)
         rollout(env, 30)
@@ -159,7 +161,9 @@ def check_joint_against_reference(td, model, q_value=0.05, ratio=0.4, mode="kalm
                 for m in range(M):
                     for k, sl in enumerate(BLOCKS):
                         if pk["mask"][b, i, a, m, k]:
-                            received.setdefault(t - (M - 1) + m, {})[k] = pk["value"][b, i, a, m, sl]
+                            received.setdefault(t - (M - 1) + m, {})[k] = pk["value"][
+                                b, i, a, m, sl
+                            ]
                 x, P = joint_reference(received, t, model, q, r, cap, mode, local)
                 assert est[b, i, a].tolist() == pytest.approx(x.tolist(), abs=1e-5), (b, i, a)
                 assert var[b, i, a].tolist() == pytest.approx(P.tolist(), abs=1e-5), (b, i, a)
@@ -170,7 +174,7 @@ def check_joint_against_reference(td, model, q_value=0.05, ratio=0.4, mode="kalm
 @pytest.mark.parametrize("fifo", [True, False])
 @pytest.mark.parametrize("mode", ["kalman", "standalone"])
 def test_coupled_joint_model_equals_the_from_scratch_receiver_reference(fifo, mode):
-    td, env = run(Coupled(), 5, fifo=fifo, mode=mode)
+    td, _ = run(Coupled(), 5, fifo=fifo, mode=mode)
     assert check_joint_against_reference(td, Coupled(), mode=mode) == td.numel() * 2
 
     class Uncoupled(Coupled):  # no pull between blocks: the reference must tell the difference
@@ -198,8 +202,6 @@ def test_a_nan_block_packet_is_skipped_without_dropping_the_others():
             out.set(("agents", "packets", "value"), value)
             return out
 
-    from torchrl_delay.channel import FixedDelay
-
     env = filtered_env(NaNChannel(LAYOUT, FixedDelay(1)), JointKinematic(0.8), process_noise=0.05)
     td = rollout(env, 12)
     obs = td["next", "agents", "observation"]
@@ -223,12 +225,6 @@ def test_stream_layout_joint_masks():
 def test_the_variance_output_is_a_copy_not_a_view_of_the_filter_ring():
     """Blocks of equal size (and joint streams) map to the output without a gather: the variance
     of step 1 must still be the one of step 1 after later steps (delay 3: ``R + Q`` at step 1)."""
-    from torchrl_delay.channel import FixedDelay
-    from torchrl_delay.envs import make_env
-    from torchrl_delay.layouts import get_layout
-    from torchrl_delay.seeding import SeededTransformedEnv
-    from torchrl.envs import Compose
-
     layout = get_layout("vmas/balance")
     for model in (ZeroOrderHold(), JointHold()):
         env = SeededTransformedEnv(
