@@ -505,7 +505,9 @@ class ScheduledDelay(DelayModel):
         checked = []
         for seg in segments:
             if not (isinstance(seg, (tuple, list)) and len(seg) == 2):
-                raise TypeError(f"ScheduledDelay takes (start_step, DelayModel) pairs, got {seg!r}.")
+                raise TypeError(
+                    f"ScheduledDelay takes (start_step, DelayModel) pairs, got {seg!r}."
+                )
             start, model = seg
             if not isinstance(model, DelayModel):
                 raise TypeError(f"ScheduledDelay: segment {seg!r} has no DelayModel.")

@@ -81,7 +81,9 @@ class ObservationNoise(SeededTransform):
         if isinstance(layout, GroupLayout):
             layout = ObservationLayout("custom", (layout,))
         if not isinstance(level, (int, float)) or not math.isfinite(level) or level < 0:
-            raise ValueError(f"ObservationNoise: level must be a finite number >= 0, got {level!r}.")
+            raise ValueError(
+                f"ObservationNoise: level must be a finite number >= 0, got {level!r}."
+            )
         if apply_to not in ("blocks", "local", "all"):
             raise ValueError(f"apply_to must be 'blocks', 'local' or 'all', got {apply_to!r}.")
         keys = [g.obs_key for g in layout.groups]
@@ -113,9 +115,7 @@ class ObservationNoise(SeededTransform):
             target = {"blocks": blocks, "local": ~blocks, "all": torch.ones_like(blocks)}[apply_to]
             self._std[g.group] = self.level * s * target
 
-    def _streams(
-        self, g: GroupLayout, n: int, device, reset: torch.Tensor | None
-    ) -> StreamRandom:
+    def _streams(self, g: GroupLayout, n: int, device, reset: torch.Tensor | None) -> StreamRandom:
         """The group's streams keyed for this call (``reset``: the envs starting an episode)."""
         rng, step = self._rng.get(g.group, (None, None))
         index = [h.group for h in self.layout.groups].index(g.group)

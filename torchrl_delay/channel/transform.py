@@ -514,7 +514,10 @@ class DelayChannel(SeededTransform):
         overflow = tau > self.max_delay
         sent = emitted & ~lost & ~overflow
         due = st.queue.push(
-            tau.clamp_max(self.max_delay), sent, receiver_side=delay_model.receiver_side, fifo=self.fifo
+            tau.clamp_max(self.max_delay),
+            sent,
+            receiver_side=delay_model.receiver_side,
+            fifo=self.fifo,
         )
         st.emitted += emitted
         st.lost += emitted & lost
@@ -662,4 +665,3 @@ def _summary(
         "max": int(counts.nonzero().max()) if largest is None else int(largest),
         "count": int(total),
     }
-

@@ -233,6 +233,7 @@ def train_group(
         keep_last_fraction=cfg.data.keep_last_fraction,
         context=cfg.train.context,
         actions=cfg.train.actions,
+        joint=cfg.train.joint,
         progress=True,
     )
     collect_s = time.perf_counter() - t0

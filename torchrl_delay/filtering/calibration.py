@@ -25,7 +25,8 @@ def one_step_error(
     done: torch.Tensor,
     actions: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Mean squared one-step prediction error ``[K, D]`` of ``model`` on delay-free data.
+    """Mean squared one-step prediction error ``[K, D]`` of ``model`` on delay-free data (``[1, C]``
+    for a joint receiver model).
 
     Args:
         model: the transition model.
@@ -47,7 +48,7 @@ def one_step_error(
     """
     if layout.n_agents is None:
         observations = observations.unsqueeze(-2)
-    streams = StreamLayout(layout)
+    streams = StreamLayout(layout, joint=bool(getattr(model, "joint", False)))
     b, t, a = observations.shape[:3]
     comm = layout.to_absolute(observations.float())  # [B, T, A, C]
     if streams.circular:  # unwrap circular features along time, as the filter's state is unwrapped

@@ -34,6 +34,7 @@ from torchrl_delay.world_model.model import GRUWorldModel
 from torchrl_delay.world_model.train import (
     WorldModelTrainConfig,
     evaluate_world_model,
+    open_loop_by_block,
     open_loop_error,
     split_by_trajectory,
     train_world_model,
@@ -48,6 +49,7 @@ __all__ = [
     "evaluate_world_model",
     "load_world_model",
     "make_stream_buffer",
+    "open_loop_by_block",
     "open_loop_error",
     "rollout_to_streams",
     "save_world_model",

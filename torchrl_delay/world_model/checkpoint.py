@@ -244,6 +244,7 @@ def load_world_model(
         num_layers=config["num_layers"],
         context_dim=context_dim,
         known_inputs=config.get("known_inputs"),  # absent: ("local",) for a context model
+        joint=bool(config.get("joint", False)),  # absent: a per-block model
     )
     state = dict(ckpt["state_dict"])
     _check_state(path, state)

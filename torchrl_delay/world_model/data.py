@@ -158,6 +158,7 @@ def rollout_to_streams(
     context: bool = False,
     actions: bool = False,
     action_classes: int | None = None,
+    joint: bool = False,
 ) -> TensorDict:
     """Per-stream transitions (see the module docstring) from a rollout or collected data ``td``.
 
@@ -202,6 +203,9 @@ def rollout_to_streams(
             ``action``), encoded by :func:`~torchrl_delay.filtering.models.encode_action`; the
             known input ``"action"`` of :mod:`torchrl_delay.filtering.models`.
         action_classes: the number of classes of a categorical (integer) action, for its one-hot.
+        joint: one stream per receiver holding its whole communicated vector (``D = C``, block 0),
+            the data of a joint receiver world model (``GRUWorldModel(..., joint=True)``); no
+            source is merged (each receiver's vector differs).
 
     Raises:
         KeyError: ``td`` has no ``key`` or ``("next", *key)`` (the message says how to record it).
@@ -220,11 +224,12 @@ def rollout_to_streams(
     """
     g = resolve_group(layout, group)
     if dedupe_sources is None:
-        dedupe_sources = not (context or actions)
-    if dedupe_sources and (context or actions):
+        dedupe_sources = not (context or actions or joint)
+    if dedupe_sources and (context or actions or joint):
         raise ValueError(
             "dedupe_sources=True drops the streams of other receivers, whose receiver context "
-            "differs: use dedupe_sources=False (the default) with context=True."
+            "(or, for joint streams, whole vector) differs: use dedupe_sources=False (the "
+            "default) with context=True, actions=True or joint=True."
         )
     if not 0.0 < keep_last_fraction <= 1.0:
         raise ValueError(f"keep_last_fraction must be in (0, 1], got {keep_last_fraction}.")
@@ -276,7 +281,7 @@ def rollout_to_streams(
     period = g.comm_period.to(x_abs.dtype)
     if bool((period > 0).any()):
         n_abs = torch.where(period > 0, x_abs + g.wrap_difference(n_abs - x_abs), n_abs)
-    streams = StreamLayout(g)
+    streams = StreamLayout(g, joint=joint)
     xs, ns = streams.to_streams(x_abs), streams.to_streams(n_abs)  # [N, T, A, K, D]
     keep = torch.ones(a, streams.k, dtype=torch.bool)
     if dedupe_sources:
@@ -444,6 +449,7 @@ def collect_streams(
     dedupe_sources: bool | None = None,
     context: bool = False,
     actions: bool = False,
+    joint: bool = False,
     progress: bool = False,
     **task_kwargs,
 ) -> TensorDictReplayBuffer:
@@ -480,8 +486,9 @@ def collect_streams(
             :func:`~torchrl_delay.envs.resolve.resolve_layout` takes (a registered name, a
             ``"module:function"``); required unless ``env`` is a registered task name.
         group (str): the group whose streams are recorded (default: the layout's first).
-        keep_last_fraction, dedupe_sources, context, actions: see :func:`rollout_to_streams` (the
-            number of classes of a categorical action is read from the env's action spec).
+        keep_last_fraction, dedupe_sources, context, actions, joint: see
+            :func:`rollout_to_streams` (the number of classes of a categorical action is read from
+            the env's action spec).
         progress (bool): show a progress bar.
         **task_kwargs: task options, passed to ``make_env`` and ``get_layout`` (a task name only).
 
@@ -542,6 +549,7 @@ def collect_streams(
         context,
         progress,
         actions=actions,
+        joint=joint,
     )
 
 
@@ -557,6 +565,7 @@ def _collect(
     progress: bool,
     *,
     actions: bool = False,
+    joint: bool = False,
 ) -> TensorDictReplayBuffer:
     """Collect ``frames`` steps of ``env`` (it holds a channel) and cut them into streams."""
     per_batch = max(1, env.batch_size.numel()) * steps
@@ -589,5 +598,6 @@ def _collect(
             action_classes=action_classes(env.full_action_spec[g.key("action")])
             if actions
             else None,
+            joint=joint,
         )
     )

@@ -15,6 +15,13 @@ local features at the step's two stamps, see :mod:`torchrl_delay.filtering.model
 statistics ``(μ_c, σ_c)`` (buffers ``[context_dim]``): the input is ``[norm_k(x), onehot(k),
 norm(c)]``. ``context_dim = 0`` (the default) is the paper's per-block model.
 
+*Joint receiver model* (``joint=True``): one stream per (environment, receiver) whose state is the
+receiver's whole communicated vector (``K = 1`` stream block, ``D = C``, every layout block in
+layout order), so one step predicts every block from all of them (the coupling of MPE Tag's prey to
+the predators, of Spread's agents to the landmarks). ``block_sizes`` stay the layout's (the filter
+and the checkpoints check them); the internal statistics are ``[1, C]``. The same training code and
+objectives apply, on data converted with ``rollout_to_streams(..., joint=True)``.
+
 *Decision*: the recurrent core is one ``nn.GRU(batch_first=True)`` of ``num_layers`` layers. The
 filter's per-step call is a length-1 sequence over all streams at once (one batched call per step,
 whatever the number of streams); training runs the whole slice through cuDNN/oneDNN's fused loop.
@@ -91,6 +98,7 @@ class GRUWorldModel(TransitionModel):
         known_inputs: what the context holds, in order: ``("local",)`` (``2 L`` features, the
             default when ``context_dim > 0``), ``("action",)`` (the receiver's executed action) or
             ``("local", "action")``; see :mod:`torchrl_delay.filtering.models`.
+        joint: one stream per receiver holding every block (see the module docstring).
 
     Buffers (saved in the state dict): ``x_mean``, ``x_std``, ``delta_mean``, ``delta_std``, ``q``
     (all ``[K, D]``), ``valid`` (``[K, D]`` bool, ``False`` on padding), ``context_mean`` and
@@ -104,6 +112,7 @@ class GRUWorldModel(TransitionModel):
         num_layers: int = 1,
         context_dim: int = 0,
         known_inputs: Sequence[str] | None = None,
+        joint: bool = False,
     ) -> None:
         super().__init__()
         sizes = [int(s) for s in block_sizes]
@@ -123,10 +132,11 @@ class GRUWorldModel(TransitionModel):
             )
         self.known_inputs = parts
         self.block_sizes = tuple(sizes)
-        self.k, self.d = len(sizes), max(sizes)
+        self.joint = bool(joint)
+        self.k, self.d = (1, sum(sizes)) if self.joint else (len(sizes), max(sizes))
         self.hidden_size, self.num_layers = int(hidden_size), int(num_layers)
         valid = torch.zeros(self.k, self.d, dtype=torch.bool)
-        for k, s in enumerate(sizes):
+        for k, s in enumerate([self.d] if self.joint else sizes):
             valid[k, :s] = True
         self.register_buffer("valid", valid)
         self.register_buffer("x_mean", torch.zeros(self.k, self.d))
@@ -155,6 +165,7 @@ class GRUWorldModel(TransitionModel):
             "num_layers": self.num_layers,
             "context_dim": self.context_dim,
             "known_inputs": list(self.known_inputs),
+            "joint": self.joint,
         }
 
     @property
@@ -473,4 +484,4 @@ class GRUWorldModel(TransitionModel):
             if self.context_dim
             else ""
         )
-        return f"block_sizes={self.block_sizes}{extra}"
+        return f"block_sizes={self.block_sizes}{extra}" + (", joint=True" if self.joint else "")

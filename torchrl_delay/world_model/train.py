@@ -57,6 +57,7 @@ from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
 from torchrl_delay.config import option
+from torchrl_delay.filtering.transform import StreamLayout
 from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
 from torchrl_delay.world_model.data import resolve_group
 from torchrl_delay.world_model.model import GRUWorldModel, pack_segments
@@ -64,6 +65,7 @@ from torchrl_delay.world_model.model import GRUWorldModel, pack_segments
 __all__ = [
     "WorldModelTrainConfig",
     "evaluate_world_model",
+    "open_loop_by_block",
     "open_loop_error",
     "split_by_trajectory",
     "train_world_model",
@@ -223,6 +225,35 @@ def open_loop_error(
     return {"mse": mse, "rmse": rmse}
 
 
+@torch.no_grad()
+def open_loop_by_block(
+    model: GRUWorldModel,
+    data: TensorDictBase,
+    layout: GroupLayout,
+    horizon: int = 12,
+) -> dict[str, float]:
+    """Open-loop RMSE after ``horizon`` steps per layout block (absolute units), for per-block and
+    joint models alike: :func:`open_loop_error`'s per-component MSE mapped back to the layout's
+    blocks, the root of the mean over each block's features.
+
+    Example:
+        >>> from torchrl_delay.layouts import get_layout
+        >>> from torchrl_delay.world_model import sequences_to_streams
+        >>> g = get_layout("vmas/balance")["agents"]
+        >>> data = sequences_to_streams(torch.zeros(4, 30, 6), torch.tensor([0, 1] * 2))
+        >>> rmse = open_loop_by_block(GRUWorldModel(g.block_sizes, hidden_size=4), data, g, 5)
+        >>> [b.name for b in g.blocks] == list(rmse)
+        True
+    """
+    streams = StreamLayout(layout, joint=model.joint)
+    mse = open_loop_error(model, data, horizon)["mse"]
+    comm = streams.to_comm(mse.unsqueeze(0))[0]  # [C]
+    return {
+        block.name: float(comm[sl].mean().sqrt())
+        for block, sl in zip(layout.blocks, layout.block_slices)
+    }
+
+
 def _mean_valid(value: torch.Tensor, model: GRUWorldModel, count: torch.Tensor) -> float:
     mask = model.valid & (count > 0).unsqueeze(-1)
     return float(value[mask].mean()) if bool(mask.any()) else float("nan")
@@ -253,6 +284,11 @@ class WorldModelTrainConfig:
         False,
         help="a new model also reads the receiver's executed actions from ('stream', 'context') "
         "(collected with actions=True, after the local features when context is also set)",
+    )
+    joint: bool = option(
+        False,
+        help="a new model is a joint receiver model: one stream per receiver holding every block "
+        "(data collected with joint=True); see torchrl_delay.world_model.model",
     )
     epochs: int = option(15, help="maximum number of epochs")
     steps_per_epoch: int | None = option(
@@ -341,7 +377,8 @@ def train_world_model(
         ``val_open_loop_rmse``, ``train_loss``, ``lr``, ``time_s``; ``best_epoch``, the 1-based
         number of the kept epoch (an entry of ``epoch``; its values are
         ``history[name][best_epoch - 1]``), ``best_val_nmse``, ``epochs_run``, ``stopped_early``,
-        per-component ``val_nmse_components`` and ``q``.
+        per-component ``val_nmse_components`` and ``q``, and ``val_open_loop_rmse_blocks`` (the
+        open-loop RMSE at ``open_loop_horizon`` per layout block, :func:`open_loop_by_block`).
 
     Raises:
         KeyError: the data are not per-stream transitions (no ``("stream", "x")``, ...): the
@@ -353,7 +390,7 @@ def train_world_model(
     """
     cfg = WorldModelTrainConfig() if config is None else config
     hidden_size, num_layers, context = cfg.hidden_size, cfg.num_layers, cfg.context
-    actions = cfg.actions
+    actions, joint = cfg.actions, cfg.joint
     epochs, slice_len, num_slices = cfg.epochs, cfg.slice_len, cfg.num_slices
     lr, weight_decay, grad_clip = cfg.lr, cfg.weight_decay, cfg.grad_clip
     val_fraction, patience, min_delta = cfg.val_fraction, cfg.patience, cfg.min_delta
@@ -399,13 +436,16 @@ def train_world_model(
             num_layers=num_layers,
             context_dim=context_dim,
             known_inputs=known,
+            joint=joint,
         )
     elif list(model.block_sizes) != list(sizes):
         raise ValueError(f"model blocks {model.block_sizes} do not match the layout's {sizes}.")
     d = data["stream", "x"].shape[-1]
     if d != model.d:
+        kind = "joint (one per receiver)" if model.joint else "per-block"
         raise ValueError(
-            f"data has D = {d} features per stream, the layout's blocks need {model.d}."
+            f"data has D = {d} features per stream, the model's {kind} streams need {model.d}: "
+            f"collect the data with joint={model.joint} (collect_streams / rollout_to_streams)."
         )
     train_td, val_td = split_by_trajectory(data, val_fraction, seed)
     if train_td.shape[0] == 0:
@@ -525,6 +565,7 @@ def train_world_model(
         stopped_early=len(history["epoch"]) < epochs,
         wall_time_s=time.perf_counter() - start,
         val_nmse_components=final["nmse"].tolist(),
+        val_open_loop_rmse_blocks=open_loop_by_block(model, eval_val, g, open_loop_horizon),
         q=model.q.tolist(),
     )
     if logger is not None:
