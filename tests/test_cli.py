@@ -168,7 +168,10 @@ def test_train_world_model_and_report_end_to_end(tmp_path):
     assert load_config(WorldModelJobConfig, h["job"]).train.epochs == 1
     report = tmp_path / "report"
     world_model_report.main(["--dir", str(out), "--out", str(report)])
-    assert "vmas/balance" in (report / "summary.md").read_text()
+    summary = (report / "summary.md").read_text()
+    assert "vmas/balance" in summary
+    assert "Validation open-loop RMSE per block" in summary and "package " in summary
+    assert set(h["val_open_loop_rmse_blocks"]) == {"package", "line"}
     assert (report / "convergence_all.png").is_file()
 
 
@@ -240,3 +243,5 @@ def test_world_model_report_labels_known_inputs():
     for names, config in rows.items():
         label = world_model_report.label({**base, "config": config})
         assert label == "mujoco/InvertedPendulum-v5" + "".join(f" + {n}" for n in names)
+    joint = world_model_report.label({**base, "config": {"context_dim": 3, "joint": True}})
+    assert joint == "mujoco/InvertedPendulum-v5 joint + receiver context"

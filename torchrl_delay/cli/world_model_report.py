@@ -8,7 +8,9 @@ Reads every ``<name>_curves.json`` that ``torchrl-delay-train-world-model`` wrot
   epoch, one colour per task (and group), log scale, best epoch marked;
 * ``summary.md``: per model the data (policy, stream transitions), the best epoch of the run, the
   final normalised validation MSE, the validation open-loop RMSE, and whether it converged within 15
-  epochs (best epoch ≤ 15, the paper's figure).
+  epochs (best epoch ≤ 15, the paper's figure); then, for the models whose curves hold it, the
+  validation open-loop RMSE per layout block (``val_open_loop_rmse_blocks``), per-block, receiver
+  context and joint receiver models side by side.
 
 Normalised MSE (see :mod:`torchrl_delay.world_model.train`): per component, the one-step MSE divided
 by the variance of the one-step change Δ, averaged over components — a predictor of the mean change
@@ -51,6 +53,7 @@ def label(h: dict) -> str:
     return (
         (h.get("task") or h["_name"])
         + (f" ({group})" if group and h["_name"].endswith(group) else "")
+        + (" joint" if config.get("joint") else "")
         + context
     )
 
@@ -71,6 +74,14 @@ def table(runs: list[dict]) -> str:
             f"{h['best_epoch']} / {h['epochs_run']} | {h['val_nmse'][i]:.3f} | "
             f"{ol[i]:.4f} @{horizon} | {'yes' if h['best_epoch'] <= 15 else 'no'} |"
         )
+    blocks = [h for h in runs if h.get("val_open_loop_rmse_blocks")]
+    if blocks:
+        lines += ["", "Validation open-loop RMSE per block (absolute units):", ""]
+        for h in blocks:
+            per = h["val_open_loop_rmse_blocks"]
+            horizon = h["config"].get("open_loop_horizon")
+            cells = ", ".join(f"{name} {value:.3f}" for name, value in per.items())
+            lines.append(f"- {label(h)} (@{horizon}): {cells}")
     return "\n".join(lines)
 
 
