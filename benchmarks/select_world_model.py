@@ -3,8 +3,13 @@
 Each candidate checkpoint (per-block, receiver context, joint receiver, ...) runs the fixed-delay
 sweep of the task config (``undelayed``, ``stale``, ``gru_kalman``) on seeds disjoint from the
 reported ones (the paper runs use seeds 0-7; the default here is 100-107), and the candidate with the
-best mean ρ over the delays wins. Ties within ``--tie`` (default 0.02) go to the earlier candidate,
-so list the cheaper model first. Prints a markdown table and writes it with ``--out``::
+best *pooled* ρ wins: the return it wins back summed over the delays, over the delays' summed cost,
+``Σ_d (R − R_stale) / Σ_d (R_undelayed − R_stale)``. *Decision*: pooled, not the mean of the
+per-delay ρ, because ρ at a delay that costs little is mostly noise (Spread at d = 2: a cost of 0.07
+against a per-seed spread of the gain ten times larger) and the mean would weigh it like the delays
+that matter. Ties within ``--tie`` (default 0.02) go to the earlier candidate, so list the cheaper
+model first. Prints a markdown table (per-delay ρ, their mean and the pooled ρ) and writes it with
+``--out``::
 
     python benchmarks/select_world_model.py --task-config configs/paper/mpe_simple_tag_v3_chase.yaml \
         --candidates per-block=artifacts/world_models/mpe_simple_tag_v3_chase.pt \
@@ -17,15 +22,71 @@ so list the cheaper model first. Prints a markdown table and writes it with ``--
 from __future__ import annotations
 
 import argparse
+import csv
+import hashlib
+import json
 import math
 import statistics
 import sys
 from pathlib import Path
 
-from torchrl_delay.config import load_config
+from torchrl_delay.config import config_to_dict, load_config
 from torchrl_delay.experiments import ExperimentConfig
-from torchrl_delay.experiments.runner import run_experiment
+from torchrl_delay.experiments.runner import run_experiment, summarise
 from torchrl_delay.experiments.sweeps import recovery_by_delay
+
+#: The fields that make a finished run of the work folder the run this selection needs.
+SAME_RUN = (
+    "task",
+    "policy",
+    "world_model",
+    "methods",
+    "settings",
+    "seeds",
+    "episodes",
+    "max_steps",
+)
+
+
+def reuse(cfg: ExperimentConfig) -> list[dict] | None:
+    """The rows of a finished run of the same experiment in ``cfg.out_dir``, else ``None``
+    (a candidate added to a selection does not re-run the others)."""
+    folder = Path(cfg.out_dir)
+    try:
+        recorded = json.loads((folder / "settings.json").read_text())
+        with open(folder / "results.csv") as f:
+            rows = list(csv.DictReader(f))
+    except (OSError, ValueError):
+        return None
+    wanted = config_to_dict(cfg)
+    same = [recorded.get(k) == wanted.get(k) for k in SAME_RUN if k != "world_model"]
+    if not (all(same) and rows and same_file(recorded["world_model"], wanted["world_model"])):
+        return None
+    for row in rows:
+        row["mean_return"] = float(row["mean_return"])
+    return rows
+
+
+def same_file(a: str, b: str) -> bool:
+    """Whether two checkpoint paths hold the same bytes (a model copied into ``artifacts/``)."""
+    try:
+        return (
+            a == b
+            or hashlib.sha256(Path(a).read_bytes()).digest()
+            == hashlib.sha256(Path(b).read_bytes()).digest()
+        )
+    except (OSError, TypeError):
+        return False
+
+
+def pooled(rows: list[dict], delays: list[int], method: str = "gru_kalman") -> float:
+    """``Σ_d (R − R_stale) / Σ_d (R_undelayed − R_stale)`` over ``delays`` (seed means); NaN
+    when the delays cost nothing in total."""
+    means = {key: value[0] for key, value in summarise(rows).items()}
+    undelayed = means[("undelayed", "none")]
+    gain = sum(means[(method, f"fixed:{d}")] - means[("stale", f"fixed:{d}")] for d in delays)
+    cost = sum(undelayed - means[("stale", f"fixed:{d}")] for d in delays)
+    return gain / cost if cost > 0 else math.nan
 
 
 def main(argv: list[str] | None = None) -> str:
@@ -68,31 +129,36 @@ def main(argv: list[str] | None = None) -> str:
                 "progress=false",
             ],
         )
-        rho = recovery_by_delay(run_experiment(cfg)).get("gru_kalman", {})
+        rows = reuse(cfg) or run_experiment(cfg)
+        rho = recovery_by_delay(rows).get("gru_kalman", {})
         values = [rho.get(d, math.nan) for d in delays]
         finite = [v for v in values if not math.isnan(v)]
         mean = statistics.fmean(finite) if finite else math.nan
-        results.append((name, path, values, mean, cfg.episodes))
+        results.append((name, path, values, mean, pooled(rows, delays), cfg.episodes))
     best = None
-    for i, (_, _, _, mean, _) in enumerate(results):
-        if math.isnan(mean):
+    for i, result in enumerate(results):
+        if math.isnan(result[4]):
             continue
-        if best is None or mean > results[best][3] + args.tie:
+        if best is None or result[4] > results[best][4] + args.tie:
             best = i
-    episodes = results[0][4]
+    episodes = results[0][5]
     lines = [
         f"World-model selection for `{args.task_config}`: ρ of GRU–Kalman on validation seeds "
         f"{seeds[0]}..{seeds[-1]} × {episodes} episodes (disjoint from the reported seeds); the "
-        f"best mean ρ wins, a margin under {args.tie} counts as a tie (the earlier candidate). "
-        "Command: `python benchmarks/select_world_model.py " + " ".join(argv or sys.argv[1:]) + "`",
+        f"best pooled ρ (summed gain over summed cost of the delays) wins, a margin under "
+        f"{args.tie} counts as a tie (the earlier candidate). Command: "
+        "`python benchmarks/select_world_model.py " + " ".join(argv or sys.argv[1:]) + "`",
         "",
-        "| candidate | checkpoint | " + " | ".join(f"ρ d={d}" for d in delays) + " | mean | |",
-        "|---|---|" + "---|" * (len(delays) + 2),
+        "| candidate | checkpoint | "
+        + " | ".join(f"ρ d={d}" for d in delays)
+        + " | mean ρ | pooled ρ | |",
+        "|---|---|" + "---|" * (len(delays) + 3),
     ]
-    for i, (name, path, values, mean, _) in enumerate(results):
+    for i, (name, path, values, mean, pool, _) in enumerate(results):
         cells = " | ".join(f"{v:.2f}" for v in values)
         lines.append(
-            f"| {name} | `{path}` | {cells} | {mean:.2f} | {'**chosen**' if i == best else ''} |"
+            f"| {name} | `{path}` | {cells} | {mean:.2f} | {pool:.2f} | "
+            f"{'**chosen**' if i == best else ''} |"
         )
     text = "\n".join(lines)
     print(text)
