@@ -50,7 +50,7 @@ SHIPPED_CHECKPOINTS: dict[str, tuple[str, str | dict[str, str]]] = {
     ),
     "mpe/simple_spread_v3": (
         "artifacts/policies/qmix_mpe_simple_spread_v3.pt",
-        "artifacts/world_models/mpe_simple_spread_v3.pt",
+        "artifacts/world_models/mpe_simple_spread_v3_joint.pt",
     ),
     "mpe/simple_tag_v3": (
         "artifacts/policies/qmix_mpe_simple_tag_v3.pt",

@@ -1,0 +1,10 @@
+# MPE Spread with the per-block world model (one stream per receiver and block), 8 seeds x 50 episodes:
+# torchrl-delay-paper --task-config configs/paper/mpe_simple_spread_v3_per_block.yaml
+task: mpe/simple_spread_v3
+run: mpe_simple_spread_v3_per_block
+policy: artifacts/policies/qmix_mpe_simple_spread_v3.pt
+world_model: artifacts/world_models/mpe_simple_spread_v3.pt
+seeds: [0, 1, 2, 3, 4, 5, 6, 7]
+episodes: 50
+max_steps: 25
+gamma_kinematic: 0.5
