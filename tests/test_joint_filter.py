@@ -14,7 +14,7 @@ from test_channel import LAYOUT, ScriptedDelay, ScriptedLoss
 from test_filter import filtered_env, rollout
 from torchrl.envs import Compose
 
-from torchrl_delay.channel import DelayChannel, FixedDelay
+from torchrl_delay.channel import DelayChannel, FixedDelay, UniformDelay
 from torchrl_delay.envs import make_env
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, ZeroOrderHold
 from torchrl_delay.filtering.models import TransitionModel, known_inputs_of
@@ -237,3 +237,20 @@ def test_the_variance_output_is_a_copy_not_a_view_of_the_filter_ring():
         var = env.rollout(6)["next", "agents", "belief_var"]
         torch.testing.assert_close(var[:, 0], torch.full_like(var[:, 0], 0.14))
         torch.testing.assert_close(var[:, 1], torch.full_like(var[:, 1], 0.24))
+
+
+@pytest.mark.parametrize("rollout_mode", ["exact", "propagated"])
+def test_multi_rate_blocks_on_joint_streams_equal_the_per_block_filter(rollout_mode):
+    """Blocks sent at different rates (every step and every third step, random phases) arrive at
+    different stamps of one joint trajectory."""
+    out = []
+    for model in (DampedKinematic(0.7), JointKinematic(0.7)):
+        channel = DelayChannel(LAYOUT, UniformDelay(0, 4), period=[1, 3], max_delay=4, seed=3)
+        env = filtered_env(
+            channel, model, done_prob=0.05, seed=3, process_noise=0.05, rollout=rollout_mode
+        )
+        out.append(rollout(env, 30))
+    for key in ("observation", "belief_var", "belief_age"):
+        torch.testing.assert_close(out[1]["next", "agents", key], out[0]["next", "agents", key])
+    age = out[0]["next", "agents", "belief_age"]
+    assert age[..., 1].float().mean() > age[..., 0].float().mean()  # block 1 is sent less often
