@@ -67,8 +67,16 @@ def reuse(cfg: ExperimentConfig) -> list[dict] | None:
     return rows
 
 
-def same_file(a: str, b: str) -> bool:
-    """Whether two checkpoint paths hold the same bytes (a model copied into ``artifacts/``)."""
+def same_file(a, b) -> bool:
+    """Whether two checkpoint paths (or ``{group: path}`` maps) hold the same bytes (a model
+    copied into ``artifacts/``)."""
+    if isinstance(a, dict) or isinstance(b, dict):
+        return (
+            isinstance(a, dict)
+            and isinstance(b, dict)
+            and a.keys() == b.keys()
+            and all(same_file(a[k], b[k]) for k in a)
+        )
     try:
         return (
             a == b
