@@ -13,6 +13,14 @@ model's recurrent state. RDC samples a delay per block, so the blocks of one rec
 stamps; separate streams make every stream's packets one FIFO sequence (the paper's "per neighbour"
 filter) and need no joint re-synchronisation.
 
+*Joint receiver streams*: with a joint model (:attr:`TransitionModel.joint
+<torchrl_delay.filtering.models.TransitionModel.joint>`) a stream is one (environment, receiver)
+holding every block, ``x̂`` ``[C]``: one step predicts every block from all of them. The recursion
+below is the same; the packet mask is kept per feature, so each block's packet updates only its own
+features, at its own stamp, and a stamp that already holds another block's packet is re-predicted
+(not taken from the cache) when a new packet arrives for it. The newest stamp used is kept per block
+(the ``age`` output and the horizon are per block).
+
 Per stream the filter keeps a short **trajectory** on the channel's stamp window (the last
 ``M = max_delay + 1`` stamps plus the one before): the estimate at each stamp and the packets received
 for it. The entry at the newest packet's stamp is the *verified* state; the entries after it are the
