@@ -23,12 +23,16 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import hashlib
 import json
 import math
+import shlex
 import statistics
 import sys
 from pathlib import Path
+
+import yaml
 
 from torchrl_delay.config import config_to_dict, load_config
 from torchrl_delay.experiments import ExperimentConfig
@@ -129,7 +133,6 @@ def main(argv: list[str] | None = None) -> str:
             args.task_config,
             overrides=[
                 *args.overrides,
-                f"world_model={path}",
                 "methods=[undelayed,stale,gru_kalman]",
                 f"settings={settings}",
                 f"seeds=[{','.join(map(str, seeds))}]",
@@ -137,6 +140,7 @@ def main(argv: list[str] | None = None) -> str:
                 "progress=false",
             ],
         )
+        cfg = dataclasses.replace(cfg, world_model=yaml.safe_load(path))
         rows = reuse(cfg) or run_experiment(cfg)
         rho = recovery_by_delay(rows).get("gru_kalman", {})
         values = [rho.get(d, math.nan) for d in delays]
@@ -155,7 +159,7 @@ def main(argv: list[str] | None = None) -> str:
         f"{seeds[0]}..{seeds[-1]} × {episodes} episodes (disjoint from the reported seeds); the "
         f"best pooled ρ (summed gain over summed cost of the delays) wins, a margin under "
         f"{args.tie} counts as a tie (the earlier candidate). Command: "
-        "`python benchmarks/select_world_model.py " + " ".join(argv or sys.argv[1:]) + "`",
+        "`python benchmarks/select_world_model.py " + shlex.join(argv or sys.argv[1:]) + "`",
         "",
         "| candidate | checkpoint | "
         + " | ".join(f"ρ d={d}" for d in delays)

@@ -63,8 +63,8 @@ SHIPPED_CHECKPOINTS: dict[str, tuple[str, str | dict[str, str]]] = {
     "mamujoco/Reacher-2x1": (
         "artifacts/policies/mappo_mamujoco_reacher_2x1.pt",
         {
-            "agent_0": "artifacts/world_models/mamujoco_Reacher-2x1_agent_0.pt",
-            "agent_1": "artifacts/world_models/mamujoco_Reacher-2x1_agent_1.pt",
+            "agent_0": "artifacts/world_models/mamujoco_Reacher-2x1_context_agent_0.pt",
+            "agent_1": "artifacts/world_models/mamujoco_Reacher-2x1_context_agent_1.pt",
         },
     ),
     "mujoco/InvertedPendulum-v5": (
