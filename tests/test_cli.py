@@ -103,7 +103,9 @@ def test_world_model_configs_reproduce_the_shipped_models(path):
         known = ["local"] * train.context + ["action"] * train.actions
         assert recorded.get("known_inputs", known) == known, p.name
         if "job" in h:  # the full job config of the run (its out_dir may be given on the CLI)
-            job = {k: v for k, v in h["job"].items() if k != "out_dir"}
+            # a field added after the model was trained takes its default
+            recorded_job = config_to_dict(load_config(WorldModelJobConfig, h["job"]))
+            job = {k: v for k, v in recorded_job.items() if k != "out_dir"}
             expected = {k: v for k, v in config_to_dict(cfg).items() if k != "out_dir"}
             assert job == expected, p.name
             continue
