@@ -1,8 +1,20 @@
-# The paper's experiments for MaMuJoCo Walker2d-2x3, 8 seeds x 50 episodes:
-# torchrl-delay-paper --task-config configs/paper/mamujoco_walker2d_2x3.yaml
+# The paper's experiments for MaMuJoCo Walker2d 2x3 with the task's default world model: the
+# receiver-context model (each agent's own joints and the torso's state at the step's two stamps; with
+# one block per receiver this is also the joint receiver model), chosen by rho on validation seeds
+# (results/world_models/selection/mamujoco_walker2d_2x3.md; the per-block model's runs:
+# configs/paper/mamujoco_walker2d_2x3_per_block.yaml). The kinematic filter does not use the world
+# model, so it is left out. 1000-step episodes make these the longest runs: experiment a at the even
+# delays, 8 seeds x 50 episodes (split it over seed groups and join them with --merge):
+# torchrl-delay-paper --task-config configs/paper/mamujoco_walker2d_2x3.yaml \
+#     --experiments a_fixed_delay 'settings=[fixed:0,fixed:2,fixed:4,fixed:6,fixed:8,fixed:10,fixed:12]' \
+#     'methods=[undelayed,stale,gru_alone,gru_kalman]'
+# and experiments b and c at 4 seeds x 25 episodes:
+# torchrl-delay-paper --task-config configs/paper/mamujoco_walker2d_2x3.yaml \
+#     --experiments b_random_loss,c_noise 'methods=[undelayed,stale,gru_alone,gru_kalman]' \
+#     'seeds=[0,1,2,3]' episodes=25
 task: mamujoco/Walker2d-2x3
 policy: artifacts/policies/mappo_mamujoco_walker2d_2x3.pt
-world_model: artifacts/world_models/mamujoco_Walker2d-2x3.pt
+world_model: artifacts/world_models/mamujoco_Walker2d-2x3_context.pt
 seeds: [0, 1, 2, 3, 4, 5, 6, 7]
 episodes: 50
 max_steps: 1000

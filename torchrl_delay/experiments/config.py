@@ -58,7 +58,7 @@ SHIPPED_CHECKPOINTS: dict[str, tuple[str, str | dict[str, str]]] = {
     ),
     "mamujoco/Walker2d-2x3": (
         "artifacts/policies/mappo_mamujoco_walker2d_2x3.pt",
-        "artifacts/world_models/mamujoco_Walker2d-2x3.pt",
+        "artifacts/world_models/mamujoco_Walker2d-2x3_context.pt",
     ),
     "mamujoco/Reacher-2x1": (
         "artifacts/policies/mappo_mamujoco_reacher_2x1.pt",
