@@ -40,6 +40,7 @@ from torchrl_delay.experiments.runner import run_experiment, summarise
 from torchrl_delay.experiments.sweeps import recovery_by_delay
 
 #: The fields that make a finished run of the work folder the run this selection needs.
+FINGERPRINT = "world_model.sha256"  # beside a run's results: the weights it ran with
 SAME_RUN = (
     "task",
     "policy",
@@ -57,6 +58,7 @@ def reuse(cfg: ExperimentConfig) -> list[dict] | None:
     (a candidate added to a selection does not re-run the others)."""
     folder = Path(cfg.out_dir)
     try:
+        weights = (folder / FINGERPRINT).read_text().strip()
         recorded = json.loads((folder / "settings.json").read_text())
         with open(folder / "results.csv") as f:
             rows = list(csv.DictReader(f))
@@ -64,31 +66,21 @@ def reuse(cfg: ExperimentConfig) -> list[dict] | None:
         return None
     wanted = config_to_dict(cfg)
     same = [recorded.get(k) == wanted.get(k) for k in SAME_RUN if k != "world_model"]
-    if not (all(same) and rows and same_file(recorded["world_model"], wanted["world_model"])):
+    if not (all(same) and rows and weights == fingerprint(cfg.world_model)):
         return None
     for row in rows:
         row["mean_return"] = float(row["mean_return"])
     return rows
 
 
-def same_file(a, b) -> bool:
-    """Whether two checkpoint paths (or ``{group: path}`` maps) hold the same bytes (a model
-    copied into ``artifacts/``)."""
-    if isinstance(a, dict) or isinstance(b, dict):
-        return (
-            isinstance(a, dict)
-            and isinstance(b, dict)
-            and a.keys() == b.keys()
-            and all(same_file(a[k], b[k]) for k in a)
-        )
-    try:
-        return (
-            a == b
-            or hashlib.sha256(Path(a).read_bytes()).digest()
-            == hashlib.sha256(Path(b).read_bytes()).digest()
-        )
-    except (OSError, TypeError):
-        return False
+def fingerprint(world_model) -> str:
+    """SHA-256 of a checkpoint's bytes (of each group's, for a ``{group: path}`` map): a run is
+    reused only for the same weights, wherever they are stored."""
+    if isinstance(world_model, dict):
+        return hashlib.sha256(
+            "".join(f"{k}:{fingerprint(v)}" for k, v in sorted(world_model.items())).encode()
+        ).hexdigest()
+    return hashlib.sha256(Path(world_model).read_bytes()).hexdigest()
 
 
 def pooled(rows: list[dict], delays: list[int], method: str = "gru_kalman") -> float:
@@ -141,7 +133,10 @@ def main(argv: list[str] | None = None) -> str:
             ],
         )
         cfg = dataclasses.replace(cfg, world_model=yaml.safe_load(path))
-        rows = reuse(cfg) or run_experiment(cfg)
+        rows = reuse(cfg)
+        if rows is None:
+            rows = run_experiment(cfg)
+            (Path(cfg.out_dir) / FINGERPRINT).write_text(fingerprint(cfg.world_model) + "\n")
         rho = recovery_by_delay(rows).get("gru_kalman", {})
         values = [rho.get(d, math.nan) for d in delays]
         finite = [v for v in values if not math.isnan(v)]
