@@ -1,13 +1,15 @@
-# Gymnasium InvertedPendulum-v5: sensor latency on a single agent (its whole state, one packet per
-# step, delayed and lost), the shipped PPO policy and the per-block world model (no known inputs)
-# (configs/world_model/mujoco_inverted_pendulum.yaml), 4 seeds x 25 episodes of 300 steps (a reduced
-# scale, so that the three experiments of both world models run in well under an hour on two CPU
-# cores):
+# Gymnasium InvertedPendulum-v5: sensor latency on a single agent, the shipped PPO policy and the
+# task's default world model, which also reads the receiver's own executed actions as a known input
+# (chosen by rho on validation seeds: results/world_models/selection/mujoco_inverted_pendulum.md; the
+# runs of the model without actions: configs/paper/mujoco_inverted_pendulum_per_block.yaml;
+# configs/world_model/mujoco_inverted_pendulum_actions.yaml), 4 seeds x 25 episodes of 300 steps (a
+# reduced scale, so that the three experiments of both world models run in well under an hour on two
+# CPU cores):
 # torchrl-delay-paper --task-config configs/paper/mujoco_inverted_pendulum.yaml \
 #     --experiments a_fixed_delay,b_random_loss,c_noise
 task: mujoco/InvertedPendulum-v5
 policy: artifacts/policies/mappo_mujoco_inverted_pendulum.pt
-world_model: artifacts/world_models/mujoco_InvertedPendulum-v5.pt
+world_model: artifacts/world_models/mujoco_InvertedPendulum-v5_actions.pt
 seeds: [0, 1, 2, 3]
 episodes: 25
 max_steps: 300

@@ -69,7 +69,7 @@ SHIPPED_CHECKPOINTS: dict[str, tuple[str, str | dict[str, str]]] = {
     ),
     "mujoco/InvertedPendulum-v5": (
         "artifacts/policies/mappo_mujoco_inverted_pendulum.pt",
-        "artifacts/world_models/mujoco_InvertedPendulum-v5.pt",
+        "artifacts/world_models/mujoco_InvertedPendulum-v5_actions.pt",
     ),
 }
 

@@ -1,0 +1,14 @@
+# Gymnasium InvertedPendulum-v5: sensor latency on a single agent (its whole state, one packet per
+# step, delayed and lost), the shipped PPO policy and the world model without known inputs
+# (configs/world_model/mujoco_inverted_pendulum.yaml), 4 seeds x 25 episodes of 300 steps (a reduced
+# scale, so that the three experiments of both world models run in well under an hour on two CPU
+# cores):
+# torchrl-delay-paper --task-config configs/paper/mujoco_inverted_pendulum_per_block.yaml \
+#     --experiments a_fixed_delay,b_random_loss,c_noise
+task: mujoco/InvertedPendulum-v5
+run: mujoco_InvertedPendulum-v5_per_block
+policy: artifacts/policies/mappo_mujoco_inverted_pendulum.pt
+world_model: artifacts/world_models/mujoco_InvertedPendulum-v5.pt
+seeds: [0, 1, 2, 3]
+episodes: 25
+max_steps: 300
