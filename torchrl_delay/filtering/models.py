@@ -202,7 +202,7 @@ class DtypeCast(TransitionModel):
         self.context_dim = model.context_dim
         self.known_inputs = known_inputs_of(model)
         self.layout_identity = model.layout_identity
-        self.joint = bool(getattr(model, "joint", False))
+        self.joint = model.joint
 
     def _in(self, x: torch.Tensor | None) -> torch.Tensor | None:
         return None if x is None or self.dtype is None else x.to(self.dtype)

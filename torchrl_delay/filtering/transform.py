@@ -453,8 +453,7 @@ class BeliefFilter(Transform):
         self.outputs = tuple(outputs)
         self.keys = keys or ChannelKeys()
         self._streams = {
-            g.group: StreamLayout(g, joint=bool(getattr(models[g.group], "joint", False)))
-            for g in layout.groups
+            g.group: StreamLayout(g, joint=models[g.group].joint) for g in layout.groups
         }
         self._Q: dict = {}
         for g in layout.groups:
@@ -910,6 +909,8 @@ class BeliefFilter(Transform):
         st.ring = p = (st.ring + 1) % r
         slots = [(p - (m - 1) + i) % r for i in range(m)]
         st.zmask[p] = False  # the slot recycled for stamp t holds nothing yet
+        if st.zfeat is not None:
+            st.zfeat[p] = False
         if st.u is not None:  # the receivers' local features at stamp t
             st.u[p] = self._local(g, td, st.shape[0], a).to(z.dtype)
         if st.act is not None:  # the receivers' executed actions from stamp t - 1 to t
@@ -919,7 +920,6 @@ class BeliefFilter(Transform):
             bmask = zmask.unsqueeze(-1)
             held = None
         else:
-            st.zfeat[p] = False
             held = st.zmask.index_select(0, c["slot_index"][p])  # [M, S] before this step
             zmask, bmask = self._store_joint(st, self._streams[g.group], c, p, z, bmask)
         pos = c["pos"].view(m, 1)  # window positions
@@ -1057,8 +1057,9 @@ class BeliefFilter(Transform):
                     st.P[slot].index_copy_(0, idx, P_new)
             if n_z:  # Kalman update (in place) of the walked streams holding a packet here
                 if n_z == s_all:
+                    features = None if st.zfeat is None else st.zfeat[slot]
                     x_new, P_new = self._update(
-                        st.x[slot], st.P[slot], st.z[slot], c, None, _at(st.zfeat, slot)
+                        st.x[slot], st.P[slot], st.z[slot], c, None, features
                     )
                     st.x[slot] = x_new
                     st.P[slot] = P_new
@@ -1126,7 +1127,7 @@ class BeliefFilter(Transform):
     # ------------------------------------------------------------------ outputs
     def _write(self, g: GroupLayout, st: _FilterState, td: TensorDictBase, n: int, a: int) -> None:
         streams = self._streams[g.group]
-        x_shown, P_shown = self._shown(st, streams.feature_block)
+        x_shown, P_shown = self._shown(st, streams)
         x_now = x_shown
         if self.lookahead:
             x_shown, P_shown = self._look_ahead(g, st, x_shown, P_shown)
@@ -1153,18 +1154,14 @@ class BeliefFilter(Transform):
             err = g.wrap_difference(now - g.to_absolute(truth))
             td.set(g.key("belief_error"), err.reshape(*lead, -1))
 
-    def _shown(
-        self, st: _FilterState, feature_block: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _shown(self, st: _FilterState, streams: StreamLayout) -> tuple[torch.Tensor, torch.Tensor]:
         """The estimate and covariance ``[S, D]`` shown now: the current stamp's, or with a
         ``horizon`` the entry at ``min(t, newest + horizon)`` (held once it has left the ring)."""
         p = st.ring
         if self.horizon is None:
             return st.x[p], st.P[p]
         r, s_all, d = st.x.shape
-        newest = st.newest.view(s_all, st.blocks)  # [S, blocks] -> per feature [S, D]
-        if st.blocks > 1:
-            newest = newest.index_select(1, feature_block.to(newest.device))
+        newest = streams.features(st.newest.view(s_all, st.blocks))  # per feature [S, D]
         lag = (st.t.view(-1, 1) - newest - self.horizon).clamp_min(0)  # steps behind now
         slot = (p - lag.clamp_max(r - 1)) % r
         index = slot.expand(s_all, d).unsqueeze(0)
@@ -1217,11 +1214,6 @@ class BeliefFilter(Transform):
 def _module_key(group) -> str:
     group = group.group if isinstance(group, GroupLayout) else group
     return "__root__" if group is None else str(group)
-
-
-def _at(mask: torch.Tensor | None, slot: int) -> torch.Tensor | None:
-    """``mask[slot]``, or ``None`` without a mask."""
-    return None if mask is None else mask[slot]
 
 
 def _context(st: _FilterState, prev: int, slot: int, action) -> torch.Tensor:
