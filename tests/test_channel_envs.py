@@ -160,7 +160,9 @@ def test_serial_env_of_mamujoco_with_channel_inside():
     layout = get_layout(task)
 
     def worker():
-        return SeededTransformedEnv(make_env(task, max_steps=20), DelayChannel(layout, FixedDelay(2)))
+        return SeededTransformedEnv(
+            make_env(task, max_steps=20), DelayChannel(layout, FixedDelay(2))
+        )
 
     env = SerialEnv(2, worker)
     env.set_seed(1)

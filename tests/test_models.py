@@ -651,7 +651,11 @@ def test_reproducible_reusing_a_model_instance():
 # ------------------------------------------------------------------------------ 8. bad parameters
 BAD_PARAMS = [
     ("fixed-negative", lambda: FixedDelay(-1), "FixedDelay: delay must be >= 0 steps"),
-    ("fixed-negative-tensor", lambda: FixedDelay(torch.tensor([1, -2])), "FixedDelay: delay must be >= 0"),
+    (
+        "fixed-negative-tensor",
+        lambda: FixedDelay(torch.tensor([1, -2])),
+        "FixedDelay: delay must be >= 0",
+    ),
     ("uniform-negative-low", lambda: UniformDelay(-1, 3), "UniformDelay: low must be >= 0"),
     ("uniform-low-above-high", lambda: UniformDelay(5, 2), "UniformDelay needs low <= high"),
     (
@@ -664,12 +668,24 @@ BAD_PARAMS = [
     ("poisson-negative-rate", lambda: PoissonDelay(-1.0), "PoissonDelay needs rate > 0"),
     ("poisson-negative-shift", lambda: PoissonDelay(1.0, shift=-1), "shift must be >= 0"),
     ("binomial-negative-n", lambda: BinomialDelay(-1, 0.5), "BinomialDelay: n must be >= 0"),
-    ("binomial-p-above-1", lambda: BinomialDelay(4, 1.5), r"BinomialDelay: p must be a probability in \[0, 1\]"),
-    ("binomial-p-below-0", lambda: BinomialDelay(4, -0.1), r"BinomialDelay: p must be a probability in \[0, 1\]"),
+    (
+        "binomial-p-above-1",
+        lambda: BinomialDelay(4, 1.5),
+        r"BinomialDelay: p must be a probability in \[0, 1\]",
+    ),
+    (
+        "binomial-p-below-0",
+        lambda: BinomialDelay(4, -0.1),
+        r"BinomialDelay: p must be a probability in \[0, 1\]",
+    ),
     ("binomial-negative-shift", lambda: BinomialDelay(4, 0.5, shift=-2), "shift must be >= 0"),
     ("truncnorm-zero-std", lambda: TruncatedNormalDelay(3.0, 0.0), "std > 0"),
     ("truncnorm-negative-std", lambda: TruncatedNormalDelay(3.0, -1.0), "std > 0"),
-    ("truncnorm-negative-low", lambda: TruncatedNormalDelay(3.0, 1.0, low=-1), "(low must be >= 0|low <= high)"),
+    (
+        "truncnorm-negative-low",
+        lambda: TruncatedNormalDelay(3.0, 1.0, low=-1),
+        "(low must be >= 0|low <= high)",
+    ),
     (
         "truncnorm-high-below-low",
         lambda: TruncatedNormalDelay(3.0, 1.0, low=4, high=2),
@@ -678,8 +694,16 @@ BAD_PARAMS = [
     ("empirical-negative", lambda: EmpiricalDelay([1.0, -1.0, 2.0]), "non-negative weights"),
     ("empirical-zero-sum", lambda: EmpiricalDelay([0.0, 0.0]), "positive sum"),
     ("empirical-scalar", lambda: EmpiricalDelay(3.0), "EmpiricalDelay needs"),
-    ("hold-p-above-1", lambda: HoldDelay(FixedDelay(1), 1.5), r"HoldDelay: p must be a probability in \[0, 1\]"),
-    ("hold-p-below-0", lambda: HoldDelay(FixedDelay(1), -0.1), r"HoldDelay: p must be a probability in \[0, 1\]"),
+    (
+        "hold-p-above-1",
+        lambda: HoldDelay(FixedDelay(1), 1.5),
+        r"HoldDelay: p must be a probability in \[0, 1\]",
+    ),
+    (
+        "hold-p-below-0",
+        lambda: HoldDelay(FixedDelay(1), -0.1),
+        r"HoldDelay: p must be a probability in \[0, 1\]",
+    ),
     ("scheduled-late-start", lambda: ScheduledDelay([(1, FixedDelay(2))]), "starting at step 0"),
     ("scheduled-empty", lambda: ScheduledDelay([]), "starting at step 0"),
     (
@@ -698,12 +722,28 @@ BAD_PARAMS = [
         lambda: ScheduledDelay([(0, HoldDelay(UniformDelay(0, 3), 0.5))]),
         "must be i.i.d. models",
     ),
-    ("bernoulli-above-1", lambda: BernoulliLoss(1.2), r"BernoulliLoss: p must be a probability in \[0, 1\]"),
-    ("bernoulli-below-0", lambda: BernoulliLoss(-0.2), r"BernoulliLoss: p must be a probability in \[0, 1\]"),
+    (
+        "bernoulli-above-1",
+        lambda: BernoulliLoss(1.2),
+        r"BernoulliLoss: p must be a probability in \[0, 1\]",
+    ),
+    (
+        "bernoulli-below-0",
+        lambda: BernoulliLoss(-0.2),
+        r"BernoulliLoss: p must be a probability in \[0, 1\]",
+    ),
     ("ge-p-gb", lambda: GilbertElliottLoss(1.5, 0.2), "p_good_to_bad must be a probability"),
     ("ge-p-bg", lambda: GilbertElliottLoss(0.1, -0.2), "p_bad_to_good must be a probability"),
-    ("ge-loss-bad", lambda: GilbertElliottLoss(0.1, 0.2, loss_bad=1.1), "loss_bad must be a probability"),
-    ("ge-loss-good", lambda: GilbertElliottLoss(0.1, 0.2, loss_good=-0.1), "loss_good must be a probability"),
+    (
+        "ge-loss-bad",
+        lambda: GilbertElliottLoss(0.1, 0.2, loss_bad=1.1),
+        "loss_bad must be a probability",
+    ),
+    (
+        "ge-loss-good",
+        lambda: GilbertElliottLoss(0.1, 0.2, loss_good=-0.1),
+        "loss_good must be a probability",
+    ),
     ("ge-frozen", lambda: GilbertElliottLoss(0.0, 0.0), "never moves"),
     ("ge-rate-zero", lambda: GilbertElliottLoss.from_rate(0.0, 4), "from_rate needs"),
     ("ge-rate-one", lambda: GilbertElliottLoss.from_rate(1.0, 4), "from_rate needs"),
@@ -736,7 +776,11 @@ BAD_PARAMS = [
     ),
     ("bernoulli-nan", lambda: BernoulliLoss(float("nan")), "BernoulliLoss: p must be finite"),
     ("ge-nan", lambda: GilbertElliottLoss(float("nan"), 0.2), "p_good_to_bad must be finite"),
-    ("ge-rate-nan", lambda: GilbertElliottLoss.from_rate(float("nan"), 4), "loss_rate must be finite"),
+    (
+        "ge-rate-nan",
+        lambda: GilbertElliottLoss.from_rate(float("nan"), 4),
+        "loss_rate must be finite",
+    ),
     ("ge-burst-nan", lambda: GilbertElliottLoss.from_rate(0.3, float("nan")), "mean_burst must be"),
 ]
 

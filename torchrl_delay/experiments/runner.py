@@ -81,7 +81,7 @@ from torchrl_delay.experiments.config import (
 from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_method, parse_setting
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, one_step_error
 from torchrl_delay.layouts import GroupLayout, ObservationLayout
-from torchrl_delay.policies import load_policy
+from torchrl_delay.policies import load_policy, policy_input_transforms
 from torchrl_delay.seeding import SeededTransformedEnv
 from torchrl_delay.world_model import load_world_model
 
@@ -122,6 +122,8 @@ class _Context:
         )
         if self.policy is None:  # a factory, or a checkpoint checked against your env's specs
             self.policy = resolve_policy(spec, env, task)
+        for t in policy_input_transforms(self.policy, self.layout):  # a delay-trained policy's
+            env.append_transform(t)
         self.world_model = None
         if any(m.startswith("gru") for m in config["methods"]):
             self.world_model = objects.get("world_model") or _load_world_models(
@@ -137,11 +139,18 @@ class _Context:
             for g in self.layout.groups
         }
         self.noise_scale = {
-            g.group: td.get(("next", *key_tuple(g.obs_key))).reshape(-1, g.obs_dim).std(0)
+            g.group: td.get(("next", *key_tuple(g.key("true_observation"))))
+            .reshape(-1, g.obs_dim)
+            .std(0)
             for g in self.layout.groups
         }
 
     def transforms(self, method: str, setting: DelaySetting) -> list:
+        """The method's transforms, then the inputs a delay-trained policy reads (history, ages)."""
+        inputs = policy_input_transforms(self.policy, self.layout)
+        return [*self._method_transforms(method, setting), *inputs]
+
+    def _method_transforms(self, method: str, setting: DelaySetting) -> list:
         spec = parse_method(method)
         method, horizon, lookahead = spec.base, spec.horizon, spec.lookahead
         if lookahead == "cmd":

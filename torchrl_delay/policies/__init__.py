@@ -15,6 +15,7 @@ from torchrl_delay.policies.checkpoint import (
     register_policy_builder,
     save_policy,
 )
+from torchrl_delay.policies.delay_aware import DelayTrainingConfig, policy_input_transforms
 from torchrl_delay.policies.evaluation import evaluate_policy, held_out_evaluation
 from torchrl_delay.policies.heuristic import (
     ChaseConfig,
@@ -34,6 +35,7 @@ __all__ = [
     "QMIX",
     "Algorithm",
     "ChaseConfig",
+    "DelayTrainingConfig",
     "MAPPOConfig",
     "MPEChasePolicy",
     "NoOpAction",
@@ -48,6 +50,7 @@ __all__ = [
     "evaluate_policy",
     "held_out_evaluation",
     "load_policy",
+    "policy_input_transforms",
     "read_meta",
     "register_policy_builder",
     "save_policy",

@@ -22,7 +22,10 @@ a config the algorithm rejects, another task or other dims, weights that do not 
 Example:
     >>> import tempfile, torch
     >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
-    >>> from torchrl_delay.envs import make_env
+    >>> from torchrl_delay.channel import DelayChannel
+from torchrl_delay.envs import make_env
+from torchrl_delay.layouts import get_layout
+from torchrl_delay.policies.delay_aware import INPUTS_ATTRIBUTE, input_transforms
     >>> from torchrl_delay.policies.mappo import build_actor
     >>> env = make_env("vmas/balance", num_envs=2, seed=0, max_steps=10)
     >>> config = {"task": "vmas/balance", "env": {"max_steps": 10}, "actor": {"num_cells": [16]}}
@@ -49,10 +52,13 @@ from typing import Any
 import torch
 import torchrl
 from tensordict.nn import TensorDictModule
-from torchrl.envs import EnvBase
+from torchrl.envs import Compose, EnvBase, TransformedEnv
 
+from torchrl_delay.channel import DelayChannel
 from torchrl_delay.config import ConfigError, config_to_dict, load_config
 from torchrl_delay.envs import make_env
+from torchrl_delay.layouts import get_layout
+from torchrl_delay.policies.delay_aware import INPUTS_ATTRIBUTE, input_transforms
 
 __all__ = [
     "PolicyCheckpointError",
@@ -315,6 +321,10 @@ def load_policy(
     if env is None:
         env_kwargs = config.env if config_cls is not None else config.get("env", {})
         env = make_env(ck_task, num_envs=1, seed=0, device=device, **env_kwargs)
+    delay = getattr(config, "delay_training", None)
+    inputs = delay is not None and delay.has_inputs
+    if inputs:  # the policy reads history/ages: check and build it behind its input transforms
+        env = _behind_inputs(env, delay, ck_task, config.groups)
     _check_dims(env, meta, pt)
     actor = builder(config, env)
     try:
@@ -327,4 +337,16 @@ def load_policy(
     actor = actor.to(device).eval()
     for p in actor.parameters():
         p.requires_grad_(False)
+    if inputs:
+        setattr(actor, INPUTS_ATTRIBUTE, (delay, config.groups))
     return actor
+
+
+def _behind_inputs(env: EnvBase, delay, task: str, groups) -> EnvBase:
+    """``env`` with a delay-trained policy's input transforms (and a delay-free channel first
+    where ``env`` has none, for the ``block_age`` they read)."""
+    layout = get_layout(task)
+    transforms = input_transforms(delay, layout, groups)
+    if any(t.key("block_age") not in env.observation_spec.keys(True) for t in layout.groups):
+        transforms.insert(0, DelayChannel(layout, emit_packets=False))
+    return TransformedEnv(env, Compose(*transforms), auto_unwrap=False)

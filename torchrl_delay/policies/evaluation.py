@@ -12,12 +12,16 @@ Example:
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 import torch
+from torchrl.envs import Compose, Transform
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_delay.envs import make_env
 from torchrl_delay.envs.evaluate import episode_returns
 from torchrl_delay.layouts import get_layout
+from torchrl_delay.seeding import SeededTransformedEnv
 
 __all__ = ["FINAL_EVAL_KIND", "evaluate_policy", "held_out_evaluation"]
 
@@ -32,6 +36,7 @@ def evaluate_policy(
     seed: int,
     env_kwargs: dict,
     deterministic: bool = True,
+    transforms: Callable[[], Sequence[Transform]] | None = None,
 ) -> torch.Tensor:
     """Returns of ``num_episodes`` episodes, one per env of a batched env: ``[num_episodes]``.
 
@@ -43,6 +48,8 @@ def evaluate_policy(
             caller's RNG state is left as it was.
         env_kwargs: env kwargs; ``max_steps`` is the episode length and is required.
         deterministic: ``ExplorationType.DETERMINISTIC`` (else ``RANDOM``).
+        transforms: builds the transforms the episodes run behind (e.g. a delay-trained policy's
+            training channel and input transforms), seeded from ``seed`` too; ``None``: none.
     """
     if "max_steps" not in env_kwargs:
         raise ValueError(
@@ -52,6 +59,9 @@ def evaluate_policy(
     with torch.random.fork_rng(devices=[]), set_exploration_type(mode):
         torch.manual_seed(seed)
         env = make_env(task, num_envs=max(2, int(num_episodes)), seed=seed, **env_kwargs)
+        if transforms is not None:
+            env = SeededTransformedEnv(env, Compose(*transforms()))
+            env.set_seed(seed)
         try:
             return episode_returns(
                 env, policy, int(env_kwargs["max_steps"]), reward_key=get_layout(task)
@@ -61,16 +71,21 @@ def evaluate_policy(
 
 
 def held_out_evaluation(
-    policy, task: str, num_episodes: int, seed: int, env_kwargs: dict
+    policy,
+    task: str,
+    num_episodes: int,
+    seed: int,
+    env_kwargs: dict,
+    transforms: Callable[[], Sequence[Transform]] | None = None,
 ) -> dict[str, float | int | str]:
     """The shipped numbers of ``policy``: its return and the random policy's on the same episodes.
 
     Returns the metadata fields ``eval_return_mean``, ``eval_return_std``, ``eval_episodes``,
     ``eval_seed``, ``eval_kind`` (:data:`FINAL_EVAL_KIND`), ``eval_max_steps``,
-    ``random_return_mean`` and ``random_return_std``.
+    ``random_return_mean`` and ``random_return_std`` (``transforms`` as in :func:`evaluate_policy`).
     """
-    rets = evaluate_policy(policy, task, num_episodes, seed, env_kwargs)
-    rand = evaluate_policy(None, task, num_episodes, seed, env_kwargs)
+    rets = evaluate_policy(policy, task, num_episodes, seed, env_kwargs, transforms=transforms)
+    rand = evaluate_policy(None, task, num_episodes, seed, env_kwargs, transforms=transforms)
     return {
         "eval_return_mean": float(rets.mean()),
         "eval_return_std": float(rets.std()),

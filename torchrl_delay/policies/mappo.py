@@ -60,6 +60,7 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
 from torchrl_delay.config import option
 from torchrl_delay.policies.checkpoint import group_dims, group_keys, register_policy_builder
+from torchrl_delay.policies.delay_aware import distillation_loss, load_teacher, teacher_targets
 from torchrl_delay.policies.networks import ACTIVATIONS, MLPConfig, multi_agent_mlp
 from torchrl_delay.policies.trainer import Algorithm, TrainConfig, as_config, require_range
 
@@ -72,6 +73,7 @@ __all__ = [
     "build_actor",
     "build_critic",
     "compute_advantage",
+    "critic_key",
     "make_loss_module",
     "ppo_update",
     "train_mappo",
@@ -301,22 +303,30 @@ def build_critic(
     group = groups[0] if group is None else group
     keys = _keys(group)
     dims = group_dims(env, group)
+    state = {g: critic_key(config, g) for g in groups}
+    size = {g: env.observation_spec[state[g]].shape[-1] for g in groups}
     if len(groups) == 1:
-        net = multi_agent_mlp(config.critic, dims["obs_dim"], 1, dims["n_agents"], True)
+        net = multi_agent_mlp(config.critic, size[group], 1, dims["n_agents"], True)
         if config.obs_norm:
-            net = nn.Sequential(_norm(config, keys["obs"], dims["obs_dim"]), net)
-        return TensorDictModule(net, in_keys=[keys["obs"]], out_keys=[keys["value"]])
+            net = nn.Sequential(_norm(config, state[group], size[group]), net)
+        return TensorDictModule(net, in_keys=[state[group]], out_keys=[keys["value"]])
     all_dims = {g: group_dims(env, g) for g in groups}
-    layers, n_in = [], sum(d["n_agents"] * d["obs_dim"] for d in all_dims.values())
+    layers, n_in = [], sum(all_dims[g]["n_agents"] * size[g] for g in groups)
     for width in config.critic.num_cells:
         layers += [nn.Linear(n_in, width), ACTIVATIONS[config.critic.activation]()]
         n_in = width
     layers.append(nn.Linear(n_in, dims["n_agents"]))
-    norms = [_norm(config, (g, "observation"), all_dims[g]["obs_dim"]) for g in groups]
+    norms = [_norm(config, state[g], size[g]) for g in groups]
     net = _JointCritic(norms, nn.Sequential(*layers), dims["n_agents"])
-    return TensorDictModule(
-        net, in_keys=[(g, "observation") for g in groups], out_keys=[keys["value"]]
-    )
+    return TensorDictModule(net, in_keys=[state[g] for g in groups], out_keys=[keys["value"]])
+
+
+def critic_key(config: MAPPOConfig, group: str) -> tuple[str, str]:
+    """What the critic reads of ``group``: ``observation``, or the channel's ``true_observation``
+    for a delay-trained policy with ``privileged_critic``."""
+    delay = config.delay_training
+    entry = "true_observation" if delay is not None and delay.privileged_critic else "observation"
+    return (group, entry)
 
 
 class MultiGroupPPOLoss(nn.Module):
@@ -390,11 +400,13 @@ def ppo_update(
     batch,
     config: MAPPOConfig | dict,
     rb: ReplayBuffer | None = None,
+    extra_loss=None,
 ) -> dict:
     """One MAPPO update on a collected batch (group-level done keys): GAE, then minibatch epochs.
 
     The batch's rewards get the config's ``terminal_bonus`` and ``reward_scale`` first (in place).
-    Returns the loss terms averaged over the minibatches.
+    ``extra_loss(minibatch)`` (e.g. the distillation term) is added to every step's loss and logged
+    as ``loss_extra``. Returns the loss terms averaged over the minibatches.
     """
     config = as_config(MAPPOConfig, config)
     losses = _group_losses(loss)
@@ -420,11 +432,16 @@ def ppo_update(
         )
     rb.extend(flat)
     stats = {"loss_objective": 0.0, "loss_critic": 0.0, "loss_entropy": 0.0}
+    if extra_loss is not None:
+        stats["loss_extra"] = 0.0
     n_mb = max(1, flat.numel() // config.minibatch_size)
     for _ in range(config.num_epochs):
         for _ in range(n_mb):
-            terms = loss(rb.sample())
-            total = terms["loss_objective"] + terms["loss_critic"] + terms["loss_entropy"]
+            sample = rb.sample()
+            terms = loss(sample)
+            if extra_loss is not None:
+                terms["loss_extra"] = extra_loss(sample)
+            total = sum(terms[k] for k in stats)
             total.backward()
             nn.utils.clip_grad_norm_(loss.parameters(), config.max_grad_norm)
             optim.step()
@@ -471,6 +488,18 @@ class MAPPO(Algorithm):
             sampler=SamplerWithoutReplacement(),
             batch_size=cfg.minibatch_size,
         )
+        self.teacher = load_teacher(cfg, "loc")
+
+    def _distillation(self, sample) -> torch.Tensor:
+        """``kd_coeff`` x the squared distance of the student's action means to the teacher's."""
+        terms = []
+        for lo in _group_losses(self.loss):
+            group = lo.tensor_keys.action[0]
+            out = lo.actor_network.module[0](sample.select((group, "observation")))
+            terms.append(
+                distillation_loss(out.get((group, "loc")), sample.get((group, "teacher_loc")))
+            )
+        return self.config.delay_training.kd_coeff * sum(terms) / len(terms)
 
     def update(self, batch, frames: int) -> dict[str, float]:
         cfg = self.config
@@ -479,7 +508,12 @@ class MAPPO(Algorithm):
         if cfg.lr_anneal:
             for g in self.optim.param_groups:
                 g["lr"] = cfg.lr * max(0.0, 1.0 - frames / cfg.total_frames)
-        return ppo_update(self.loss, self.optim, batch, cfg, self.rb)
+        extra = None
+        if self.teacher is not None:
+            for group, loc in teacher_targets(self.teacher, batch, cfg.groups, "loc").items():
+                batch.set((group, "teacher_loc"), loc)
+            extra = self._distillation
+        return ppo_update(self.loss, self.optim, batch, cfg, self.rb, extra)
 
     def describe(self, row: dict) -> str:
         return f"loss obj {row['loss_objective']:+.3f} crit {row['loss_critic']:.3f}"

@@ -89,6 +89,7 @@ from torchrl.objectives.utils import _select_action_value, distance_loss
 from torchrl_delay.config import option
 from torchrl_delay.layouts import get_layout
 from torchrl_delay.policies.checkpoint import group_dims, group_keys, register_policy_builder
+from torchrl_delay.policies.delay_aware import distillation_loss, load_teacher, teacher_targets
 from torchrl_delay.policies.networks import MLPConfig, multi_agent_mlp
 from torchrl_delay.policies.trainer import Algorithm, TrainConfig, as_config, require, require_range
 
@@ -107,6 +108,7 @@ __all__ = [
     "make_loss_module",
     "qmix_update",
     "rdc_scale",
+    "state_key",
     "team_transitions",
     "train_qmix",
 ]
@@ -384,14 +386,15 @@ def make_loss_module(config: QMIXConfig | dict, env: EnvBase) -> QMixerLoss:
     keys = _keys(config.group)
     dims = group_dims(env, config.group)
     actor = build_actor(config, env)
+    state = state_key(config)
     mixer = TensorDictModule(
         QMixer(
-            state_shape=(dims["n_agents"], dims["obs_dim"]),
+            state_shape=(dims["n_agents"], env.observation_spec[state].shape[-1]),
             mixing_embed_dim=config.mixer.embed_dim,
             n_agents=dims["n_agents"],
             device="cpu",
         ),
-        in_keys=[keys["chosen"], keys["obs"]],
+        in_keys=[keys["chosen"], state],
         out_keys=["chosen_action_value"],
     )
     loss_cls = DoubleQMixerLoss if config.double_q else QMixerLoss
@@ -418,12 +421,21 @@ def make_loss_module(config: QMIXConfig | dict, env: EnvBase) -> QMixerLoss:
     return loss
 
 
+def state_key(config: QMIXConfig) -> tuple[str, str]:
+    """The mixer's state: ``(group, "observation")``, or the channel's ``(group,
+    "true_observation")`` for a delay-trained policy with ``privileged_critic``."""
+    delay = config.delay_training
+    entry = "true_observation" if delay is not None and delay.privileged_critic else "observation"
+    return (config.group, entry)
+
+
 def team_transitions(
     batch: TensorDictBase,
     group: str,
     reward_scale: float = 1.0,
     potential: Callable[[torch.Tensor], torch.Tensor] | None = None,
     gamma: float = 1.0,
+    state: tuple[str, str] | None = None,
 ) -> TensorDictBase:
     """What the replay buffer stores from a collected ``[N, T]`` batch: the loss inputs only.
 
@@ -432,7 +444,8 @@ def team_transitions(
     ``potential`` Φ (group observations ``[..., A, F]`` → ``[..., 1]``) the reward gets the shaping
     term ``γ Φ(s') − Φ(s)`` (``Φ(s') = 0`` where terminated): potential-based shaping (Ng, Harada and
     Russell, 1999) leaves the optimal policies unchanged and only densifies the signal. It is a
-    training device: evaluations and shipped returns use the env's reward.
+    training device: evaluations and shipped returns use the env's reward. ``state`` (default: the
+    observation) is the mixer's state entry, kept with its next value and read by ``potential``.
 
     Example:
         >>> from tensordict import TensorDict
@@ -446,16 +459,19 @@ def team_transitions(
         tensor([1.])
     """
     keys = _keys(group)
+    state = keys["obs"] if state is None else state
     reward = batch.get(("next", *keys["reward"])).mean(-2) * reward_scale  # [N, T, 1]
     if potential is not None:
-        phi = potential(batch.get(keys["obs"]))
-        phi_next = potential(batch.get(("next", *keys["obs"])))
+        phi = potential(batch.get(state))
+        phi_next = potential(batch.get(("next", *state)))
         phi_next = torch.where(batch.get(("next", "terminated")), 0.0, phi_next)
         reward = reward + gamma * phi_next - phi
     out = batch.select(
         keys["obs"],
         keys["action"],
         ("next", *keys["obs"]),
+        state,
+        ("next", *state),
         ("next", "done"),
         ("next", "terminated"),
     )
@@ -470,17 +486,27 @@ def qmix_update(
     num_updates: int,
     max_grad_norm: float,
     target_updater=None,
+    extra_loss: Callable[[TensorDictBase], torch.Tensor] | None = None,
 ) -> dict:
     """``num_updates`` gradient steps on episode batches sampled from ``rb``; mean loss and grad norm.
 
-    Each step: ``QMixerLoss`` on a ``[batch_episodes, T]`` sample, Adam step after gradient-norm
-    clipping, then ``target_updater.step()`` (hard or soft target update).
+    Each step: ``QMixerLoss`` on a ``[batch_episodes, T]`` sample (plus ``extra_loss(sample)``,
+    e.g. the distillation term, logged as ``loss_extra``), Adam step after gradient-norm clipping,
+    then ``target_updater.step()`` (hard or soft target update).
     """
     stats = {"loss": 0.0, "grad_norm": 0.0}
+    if extra_loss is not None:
+        stats["loss_extra"] = 0.0
     params = list(loss.parameters())
     for _ in range(num_updates):
-        out = loss(rb.sample())
-        out["loss"].backward()
+        sample = rb.sample()
+        out = loss(sample)
+        total = out["loss"]
+        if extra_loss is not None:
+            extra = extra_loss(sample)
+            total = total + extra
+            stats["loss_extra"] += float(extra.detach()) / num_updates
+        total.backward()
         gn = nn.utils.clip_grad_norm_(params, max_grad_norm)
         optim.step()
         optim.zero_grad(set_to_none=True)
@@ -565,19 +591,35 @@ class QMIX(Algorithm):
         )
         self.n_agents = group_dims(env, cfg.group)["n_agents"]
         self.updates = 0
+        self.teacher = load_teacher(cfg, "action_value")
+
+    def _distillation(self, sample: TensorDictBase) -> torch.Tensor:
+        """``kd_coeff`` x the squared distance of the student's Q values to the teacher's."""
+        group = self.config.group
+        q = self.actor[0](sample.select((group, "observation")))
+        return self.config.delay_training.kd_coeff * distillation_loss(
+            q.get((group, "action_value")), sample.get((group, "teacher_action_value"))
+        )
 
     def begin(self, frames: int) -> None:
         self.egreedy.eps.fill_(epsilon_at(self.config, frames))
 
     def update(self, batch, frames: int) -> dict[str, float]:
         cfg = self.config
-        self.rb.extend(
-            team_transitions(batch, cfg.group, cfg.reward_scale, self.potential, cfg.gamma)
+        transitions = team_transitions(
+            batch, cfg.group, cfg.reward_scale, self.potential, cfg.gamma, state_key(cfg)
         )
+        if self.teacher is not None:
+            q = teacher_targets(self.teacher, batch, [cfg.group], "action_value")[cfg.group]
+            transitions.set((cfg.group, "teacher_action_value"), q)
+        self.rb.extend(transitions)
         stats = {"loss": float("nan"), "grad_norm": float("nan")}
         if len(self.rb) >= max(cfg.learning_starts_episodes, cfg.batch_episodes):
             n = cfg.updates_per_batch
-            stats = qmix_update(self.loss, self.optim, self.rb, n, cfg.max_grad_norm, self.updater)
+            extra = self._distillation if self.teacher is not None else None
+            stats = qmix_update(
+                self.loss, self.optim, self.rb, n, cfg.max_grad_norm, self.updater, extra
+            )
             self.updates += n
         self.egreedy.eps.fill_(epsilon_at(cfg, frames + batch.numel()))
         return {"updates": self.updates, "epsilon": round(float(self.egreedy.eps), 4), **stats}

@@ -3,7 +3,9 @@
 The :class:`Trainer` owns everything that is the same whatever is learnt:
 
 * the training env (``num_envs`` batched envs of ``task`` with a :class:`~torchrl.envs.RewardSum`
-  per group) and the :class:`~torchrl.collectors.Collector` over it;
+  per group; with ``delay_training``, behind the randomised delay channel and the policy's
+  history/age inputs, :mod:`~torchrl_delay.policies.delay_aware`) and the
+  :class:`~torchrl.collectors.Collector` over it;
 * the bookkeeping of each iteration (frames, wall and CPU time, one row of the training curve);
 * periodic **deterministic evaluation** (every ``eval_every`` iterations and at the last one, on
   ``eval_episodes`` episodes of seed ``eval_seed``) and **model selection**: every new best is
@@ -46,7 +48,7 @@ from typing import Any, ClassVar, TypeVar
 
 import torch
 from torchrl.collectors import Collector
-from torchrl.envs import EnvBase, RewardSum, TransformedEnv
+from torchrl.envs import Compose, EnvBase, RewardSum
 from torchrl.record.loggers.csv import CSVLogger
 
 from torchrl_delay.config import config_to_dict, load_config, option
@@ -59,7 +61,13 @@ from torchrl_delay.policies.checkpoint import (
     read_meta,
     save_policy,
 )
+from torchrl_delay.policies.delay_aware import (
+    INPUTS_ATTRIBUTE,
+    DelayTrainingConfig,
+    training_transforms,
+)
 from torchrl_delay.policies.evaluation import FINAL_EVAL_KIND, evaluate_policy, held_out_evaluation
+from torchrl_delay.seeding import SeededTransformedEnv
 
 __all__ = [
     "DEFAULT_OUT",
@@ -200,6 +208,11 @@ class TrainConfig(PolicyConfig):
         100, help="episodes of each model-selection evaluation (seed eval_seed)"
     )
     num_threads: int = option(1, help="torch CPU threads of the training process")
+    delay_training: DelayTrainingConfig | None = option(
+        None,
+        help="train under delay (DR, + history/ages, + distillation; "
+        "torchrl_delay.policies.delay_aware); null: the delay-free policy",
+    )
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -319,18 +332,33 @@ class Trainer:
         if self.verbose:
             print(text, flush=True)
 
+    def eval_transforms(self):
+        """What every evaluation runs behind: the training channel and inputs of a delay-trained
+        policy (model selection and the shipped number are under its training delays), else none."""
+        cfg = self.config
+        if cfg.delay_training is None:
+            return None
+        return lambda: training_transforms(cfg.delay_training, cfg.task, cfg.groups)
+
     def _make_env(self) -> EnvBase:
         cfg = self.config
         base = make_env(
             cfg.task, num_envs=cfg.num_envs, seed=cfg.seed, **self.algorithm.train_env_kwargs()
         )
-        return TransformedEnv(
+        make = self.eval_transforms()
+        env = SeededTransformedEnv(
             base,
-            RewardSum(
-                in_keys=[(g, "reward") for g in cfg.groups],
-                out_keys=[(g, "episode_reward") for g in cfg.groups],
+            Compose(
+                *(make() if make is not None else []),
+                RewardSum(
+                    in_keys=[(g, "reward") for g in cfg.groups],
+                    out_keys=[(g, "episode_reward") for g in cfg.groups],
+                ),
             ),
         )
+        if make is not None:
+            env.set_seed(cfg.seed)  # the channel's random streams (the base env is seeded already)
+        return env
 
     def _load_state(self, env: EnvBase) -> None:
         path = self.state_path if self.resume is True else Path(self.resume)
@@ -431,7 +459,14 @@ class Trainer:
         last = self.frames + algo.frames_per_batch > cfg.total_frames
         if self.it % cfg.eval_every == 0 or last:
             t0 = time.perf_counter()
-            rets = evaluate_policy(algo.actor, cfg.task, cfg.eval_episodes, cfg.eval_seed, cfg.env)
+            rets = evaluate_policy(
+                algo.actor,
+                cfg.task,
+                cfg.eval_episodes,
+                cfg.eval_seed,
+                cfg.env,
+                transforms=self.eval_transforms(),
+            )
             row["eval_return"] = float(rets.mean())
             row["eval_return_std"] = float(rets.std())
             self.wall += time.perf_counter() - t0
@@ -463,7 +498,12 @@ class Trainer:
         if meta.get("eval_kind") != FINAL_EVAL_KIND:
             policy = load_policy(self.policy_path)
             final = held_out_evaluation(
-                policy, cfg.task, cfg.final_eval_episodes, cfg.eval_seed + 1, cfg.env
+                policy,
+                cfg.task,
+                cfg.final_eval_episodes,
+                cfg.eval_seed + 1,
+                cfg.env,
+                transforms=self.eval_transforms(),
             )
             meta.update(
                 selection_eval_return_mean=meta["eval_return_mean"],
@@ -487,6 +527,8 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         env = self._make_env()
         algo.setup(env)
+        if cfg.delay_training is not None and cfg.delay_training.has_inputs:
+            setattr(algo.actor, INPUTS_ATTRIBUTE, (cfg.delay_training, cfg.groups))
         self.dims = {g: group_dims(env, g) for g in cfg.groups}
         self.it, self.frames, self.wall, self.cpu0, self.history = 0, 0, 0.0, 0.0, []
         self.best: dict = {"eval_return": -math.inf, "iteration": None, "frames": None}

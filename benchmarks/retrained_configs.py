@@ -1,0 +1,130 @@
+"""Write the delay-aware retraining configs (``configs/retrained/*.yaml``) from the delay-free ones.
+
+Each retrained policy is its task's delay-free training config (same networks, algorithm and
+hyperparameters) with a ``delay_training`` block (:mod:`torchrl_delay.policies.delay_aware`):
+
+* ``dr``: the randomised channel only (uniform per-packet delay on ``[0, 12]``);
+* ``dr_h``: plus the last 9 delayed observations and the block ages as inputs (RDC's window);
+* ``dr_h_kd``: plus distillation from the task's shipped delay-free policy;
+* ``*_max6``: the same trained with delays ``[0, 6]`` only (the train/test shift is measured at
+  delays 8-12).
+
+*Decision on the budget*: ``total_frames`` is the frame count of the delay-free policy's own
+training run (the last row of its shipped curve), so both sides of the comparison had the same
+experience; the ``_2x`` configs double it (a run of its own, with its own model selection).
+
+Usage::
+
+    python benchmarks/retrained_configs.py          # write configs/retrained/*.yaml
+    python benchmarks/retrained_configs.py --check  # exit 1 if a written file differs
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+from torchrl_delay.config import dump_config, load_config
+from torchrl_delay.policies import MAPPOConfig, QMIXConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "configs" / "retrained"
+POLICIES = "artifacts/policies"
+RETRAINED = "artifacts/policies/retrained"
+
+#: delay-free config of each task: (config file, config class)
+BASES = {
+    "mpe_simple_spread_v3": ("configs/qmix_mpe_simple_spread_v3.yaml", QMIXConfig),
+    "vmas_balance": ("configs/mappo_vmas_balance.yaml", MAPPOConfig),
+}
+
+#: variant -> delay_training without the delay range and teacher
+VARIANTS = {
+    "dr": {},
+    "dr_h": {"history": 9, "ages": True},
+    "dr_h_kd": {"history": 9, "ages": True, "kd": True},
+}
+
+#: training delay ranges: suffix -> [low, high]
+RANGES = {"": [0, 12], "_max6": [0, 6]}
+
+
+def base_frames(name: str) -> int:
+    """Frames the delay-free policy ``name`` was trained for: the last row of its shipped curve."""
+    with open(ROOT / POLICIES / f"{name}_curve.csv") as f:
+        return int(list(csv.DictReader(f))[-1]["frames"])
+
+
+def configs() -> dict[str, tuple[str, object]]:
+    """``{file stem: (header comment, config)}`` of every retraining run."""
+    out = {}
+    for _task, (path, cls) in BASES.items():
+        base = load_config(cls, ROOT / path)
+        frames = base_frames(base.name)
+        for variant, spec in VARIANTS.items():
+            for suffix, delay in RANGES.items():
+                for budget, mult in (("", 1), ("_2x", 2)):
+                    if budget and suffix:  # twice the budget: the full-range runs only
+                        continue
+                    name = f"{base.name}_{variant}{suffix}"
+                    delay_training = {
+                        "delay": delay,
+                        **{k: v for k, v in spec.items() if k != "kd"},
+                    }
+                    if spec.get("kd"):
+                        delay_training["teacher"] = f"{POLICIES}/{base.name}.pt"
+                    cfg = load_config(
+                        cls,
+                        ROOT / path,
+                        [
+                            f"name={name}{budget}",
+                            f"total_frames={frames * mult}",
+                            f"delay_training={delay_training}",
+                        ],
+                    )
+                    stem = f"{name}{budget}"
+                    cmd = (
+                        f"torchrl-delay-train-policy --config configs/retrained/{stem}.yaml "
+                        f"--out {RETRAINED}"
+                    )
+                    what = {
+                        "dr": "DR (randomised delays, the delay-unaware view)",
+                        "dr_h": "DR + H (9 delayed observations and the block ages as inputs)",
+                        "dr_h_kd": "DR + H + KD (plus distillation from the delay-free policy)",
+                    }[variant]
+                    header = (
+                        f"# {base.task} {cls.ALGORITHM.upper()}, delay-aware retraining: {what};\n"
+                        f"# trained with per-packet delays uniform on {delay[0]}..{delay[1]} steps,"
+                        f" {frames * mult} frames ({mult}x the delay-free run's {frames}).\n"
+                        f"# Train: {cmd}\n"
+                    )
+                    out[stem] = (header, cfg)
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="only compare with the files")
+    args = parser.parse_args()
+    stale = []
+    for stem, (header, cfg) in configs().items():
+        path = OUT / f"{stem}.yaml"
+        tmp = dump_config(cfg, OUT / f".{stem}.tmp")
+        text = header + tmp.read_text()
+        tmp.unlink()
+        if args.check:
+            if not path.exists() or path.read_text() != text:
+                stale.append(str(path))
+        else:
+            path.write_text(text)
+            print(path)
+    if stale:
+        print("out of date (run python benchmarks/retrained_configs.py):", *stale, sep="\n  ")
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

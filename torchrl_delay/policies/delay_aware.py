@@ -1,0 +1,254 @@
+"""Delay-aware training: the alternative to the plug-in filter, retraining the policy under delay.
+
+:class:`DelayTrainingConfig` (the ``delay_training`` field of every trainer's config) turns the
+shared :class:`~torchrl_delay.policies.trainer.Trainer` into the three variants of RDC's recipe, in
+their simplest faithful form:
+
+* **DR** (delay randomisation): the training env has a :class:`~torchrl_delay.channel.DelayChannel`
+  with a uniform per-packet delay on ``delay = [low, high]`` (inclusive; FIFO streams, as the
+  evaluation channel), and the policy learns on the delay-unaware view it will be shown.
+* **DR + H** (``history > 1`` and/or ``ages``): the policy reads the last ``history`` delayed
+  observations (torchrl's :class:`~torchrl.envs.transforms.CatFrames`, which repeats the reset
+  observation at the start of an episode) and the age of every block (the channel's ``block_age``,
+  divided by ``delay[1]``), concatenated by :class:`~torchrl.envs.transforms.CatTensors` into the
+  group's ``observation``. The policy's architecture is the task's; only its input is wider.
+* **DR + H + KD** (``teacher``): plus distillation from a delay-free policy that sees the true
+  observation (the channel's ``true_observation``), during training only: the student's Q values
+  (QMIX) or action means (MAPPO) regress the teacher's, weighted by ``kd_coeff``.
+
+With ``privileged_critic`` (default) the centralised parts that never act, the MAPPO critic and the
+QMIX mixer, read the true observations: centralised training may use what execution cannot.
+
+*Decision*: the history and ages are transforms after the channel that rewrite the group's
+``observation``, not a second input key, because then the actor, critic and mixer builders, the
+checkpoints and the runner's "the policy reads ``(group, "observation")``" hold unchanged; a loaded
+checkpoint carries its input spec (:func:`policy_input_transforms`), and every env the policy acts
+in (model selection, the shipped evaluation, the experiment runner) appends those transforms last.
+
+Example:
+    >>> from torchrl_delay.envs import make_env
+    >>> from torchrl_delay.seeding import SeededTransformedEnv
+    >>> from torchrl.envs import Compose
+    >>> config = DelayTrainingConfig(delay=[0, 12], history=9, ages=True)
+    >>> base = make_env("mpe/simple_spread_v3", num_envs=2, seed=0, max_steps=5)
+    >>> env = SeededTransformedEnv(base, Compose(*training_transforms(config, "mpe/simple_spread_v3", ["agent"])))
+    >>> env.observation_spec["agent", "observation"].shape  # 9 x 18 delayed features + 2 block ages
+    torch.Size([2, 3, 164])
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torchrl.envs.transforms import (
+    CatFrames,
+    CatTensors,
+    DTypeCastTransform,
+    ObservationNorm,
+    Transform,
+)
+
+from torchrl_delay.channel import DelayChannel, UniformDelay
+from torchrl_delay.config import option
+from torchrl_delay.layouts import get_layout
+
+__all__ = [
+    "INPUTS_ATTRIBUTE",
+    "DelayTrainingConfig",
+    "distillation_loss",
+    "input_transforms",
+    "load_teacher",
+    "policy_input_transforms",
+    "teacher_targets",
+    "training_transforms",
+]
+
+#: the attribute of a loaded or trained actor that holds its delay-aware input spec
+INPUTS_ATTRIBUTE = "delay_inputs"
+
+
+@dataclass
+class DelayTrainingConfig:
+    """How a policy is trained under delay (DR, DR + H, DR + H + KD); see the module docstring."""
+
+    delay: list[int] = option(
+        default_factory=lambda: [0, 12],
+        help="[low, high]: the training channel's per-packet delay, uniform on low..high steps",
+    )
+    history: int = option(
+        1, help="delayed observations the policy reads (1: the current delayed view only)"
+    )
+    ages: bool = option(False, help="the policy also reads every block's age (steps / delay[1])")
+    teacher: str | None = option(
+        None,
+        help="a delay-free policy checkpoint distilled from (on the true observation); null: none",
+    )
+    kd_coeff: float = option(1.0, help="weight of the distillation loss, > 0")
+    privileged_critic: bool = option(
+        True, help="the MAPPO critic / QMIX mixer read the true (undelayed) observations"
+    )
+
+    def __post_init__(self) -> None:
+        ok = (
+            isinstance(self.delay, list | tuple)
+            and len(self.delay) == 2
+            and all(isinstance(d, int) and not isinstance(d, bool) for d in self.delay)
+            and 0 <= self.delay[0] <= self.delay[1]
+        )
+        if not ok:
+            raise ValueError(
+                f"delay_training.delay must be [low, high] with integers 0 <= low <= high, got "
+                f"{self.delay!r}; e.g. delay: [0, 12]"
+            )
+        self.delay = [int(d) for d in self.delay]
+        if not (isinstance(self.history, int) and self.history >= 1):
+            raise ValueError(
+                f"delay_training.history must be an integer >= 1, got {self.history!r}"
+            )
+        if not self.kd_coeff > 0:
+            raise ValueError(f"delay_training.kd_coeff must be > 0, got {self.kd_coeff!r}")
+
+    @property
+    def has_inputs(self) -> bool:
+        """Whether the policy's input differs from the delayed observation (history or ages)."""
+        return self.history > 1 or self.ages
+
+
+def input_transforms(config: DelayTrainingConfig, task, groups: Sequence[str]) -> list[Transform]:
+    """The transforms that build the policy's input after a channel (empty for plain DR).
+
+    Args:
+        config: the delay-training config.
+        task: a registered task name or an :class:`~torchrl_delay.layouts.ObservationLayout`.
+        groups: the agent groups the policy acts for.
+
+    Each group's ``observation`` becomes ``cat(block ages / delay[1], last history observations)``
+    (the keys in :class:`~torchrl.envs.transforms.CatTensors`' sorted order); the env must carry a
+    :class:`~torchrl_delay.channel.DelayChannel` (its ``block_age``) before them.
+    """
+    if not config.has_inputs:
+        return []
+    layout = get_layout(task) if isinstance(task, str) else task
+    out: list[Transform] = []
+    for group in groups:
+        g = layout[group]
+        obs = g.obs_key
+        parts = [obs]
+        if config.history > 1:
+            hist = (group, "observation_history")
+            out.append(
+                CatFrames(
+                    N=config.history, dim=-1, in_keys=[obs], out_keys=[hist], reset_key="_reset"
+                )
+            )
+            parts = [hist]
+        if config.ages:
+            age = (group, "block_age_input")
+            out += [
+                DTypeCastTransform(
+                    torch.long, torch.float32, in_keys=[g.key("block_age")], out_keys=[age]
+                ),
+                ObservationNorm(
+                    loc=0.0,
+                    scale=1.0 / max(1, config.delay[1]),
+                    in_keys=[age],
+                    standard_normal=False,
+                ),
+            ]
+            parts.append(age)
+        out.append(CatTensors(in_keys=parts, out_key=obs, del_keys=False))
+    return out
+
+
+def training_transforms(
+    config: DelayTrainingConfig, task, groups: Sequence[str]
+) -> list[Transform]:
+    """The training env's transforms: the randomised :class:`~torchrl_delay.channel.DelayChannel`
+    (uniform per-packet delay on ``config.delay``, no loss), then :func:`input_transforms`.
+
+    The env holding them must be seeded with ``env.set_seed`` of a
+    :class:`~torchrl_delay.seeding.SeededTransformedEnv` (the channel's random streams).
+    """
+    layout = get_layout(task) if isinstance(task, str) else task
+    low, high = config.delay
+    channel = DelayChannel(layout, UniformDelay(low, high), emit_packets=False)
+    return [channel, *input_transforms(config, layout, groups)]
+
+
+def policy_input_transforms(policy, task) -> list[Transform]:
+    """The input transforms ``policy`` needs after the env's channel (``[]`` for most policies).
+
+    A checkpoint trained with history or ages carries its spec (``policy.delay_inputs``, set by
+    :func:`~torchrl_delay.policies.load_policy`); every env it acts in appends these last.
+    """
+    spec = getattr(policy, INPUTS_ATTRIBUTE, None)
+    if spec is None:
+        return []
+    config, groups = spec
+    return input_transforms(config, task, groups)
+
+
+def teacher_targets(teacher: nn.Module, batch, groups: Sequence[str], target: str) -> dict:
+    """The teacher's ``(group, target)`` entries on the true observations of ``batch``.
+
+    The teacher acts on a copy of ``batch`` whose ``(group, "observation")`` is the channel's
+    ``(group, "true_observation")``: it is the delay-free policy seeing what the student cannot.
+    """
+    from tensordict import TensorDict
+
+    td = TensorDict(
+        {(g, "observation"): batch.get((g, "true_observation")) for g in groups},
+        batch_size=batch.batch_size,
+    )
+    with torch.no_grad():
+        out = teacher(td)
+    return {g: out.get((g, target)) for g in groups}
+
+
+def load_teacher(config, target: str) -> nn.Module | None:
+    """The distillation teacher of a trainer ``config`` (``None`` without ``delay_training.teacher``).
+
+    The teacher is a delay-free checkpoint of the same task (it reads the plain observation, fed the
+    true one by :func:`teacher_targets`) that writes ``(group, target)`` for every group the student
+    acts for: ``"action_value"`` for a QMIX student, ``"loc"`` for a MAPPO student.
+
+    Raises:
+        ValueError: the teacher reads history or ages itself, or does not write ``target``.
+    """
+    delay = config.delay_training
+    if delay is None or delay.teacher is None:
+        return None
+    from torchrl_delay.envs import make_env
+    from torchrl_delay.policies.checkpoint import load_policy
+
+    teacher = load_policy(delay.teacher, task=config.task)
+    if getattr(teacher, INPUTS_ATTRIBUTE, None) is not None:
+        raise ValueError(
+            f"delay_training.teacher {delay.teacher!r} reads a history or block ages; the teacher "
+            "must be a delay-free policy that reads the plain observation."
+        )
+    env = make_env(config.task, num_envs=2, seed=0, **config.env)
+    with torch.no_grad():
+        out = teacher(env.reset())
+    env.close()
+    missing = [g for g in config.groups if (g, target) not in out.keys(True)]
+    if missing:
+        raise ValueError(
+            f"delay_training.teacher {delay.teacher!r} writes no {target!r} for groups {missing}; "
+            f"a {config.algorithm} student distils a teacher of its own kind "
+            "(QMIX: Q values, MAPPO: action means)."
+        )
+    return teacher
+
+
+def distillation_loss(student: torch.Tensor, teacher: torch.Tensor) -> torch.Tensor:
+    """Mean squared difference of the student's and teacher's outputs (Q values or action means).
+
+    Example:
+        >>> distillation_loss(torch.ones(2, 3), torch.zeros(2, 3))
+        tensor(1.)
+    """
+    return (student - teacher).pow(2).mean()
