@@ -40,6 +40,9 @@ eval_every: 5
 eval_episodes: 16
 # torch CPU threads of the training process
 num_threads: 1
+# train under delay (DR, + history/ages, + distillation; torchrl_delay.policies.delay_aware); null:
+# the delay-free policy
+delay_training: null
 # env frames collected per iteration (all envs)
 frames_per_batch: 8000
 # passes over each collected batch

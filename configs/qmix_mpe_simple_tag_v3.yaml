@@ -30,6 +30,9 @@ eval_every: 10
 eval_episodes: 100
 # torch CPU threads of the training process
 num_threads: 1
+# train under delay (DR, + history/ages, + distillation; torchrl_delay.policies.delay_aware); null:
+# the delay-free policy
+delay_training: null
 # replay capacity in episodes (pymarl buffer_size)
 buffer_episodes: 5000
 # episodes per gradient step (pymarl batch_size)
@@ -76,6 +79,9 @@ agent:
   activation: relu
   # append a one-hot agent index to each agent's observation
   agent_id: true
+  # 0: a feed-forward agent; > 0: a recurrent agent (the MLP, then a GRU cell of this width, then a
+  # linear Q head: pymarl's RNN agent with num_cells [64], rnn_hidden_dim 64)
+  rnn_hidden_dim: 0
 # the mixer
 mixer:
   # width of the mixing layer

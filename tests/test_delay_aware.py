@@ -139,8 +139,8 @@ def test_qmix_dr_h_kd_trains_ships_and_runs_in_the_runner(tmp_path):
     assert all(float(r["loss_extra"]) > 0 for r in rows if r.get("loss_extra"))
     assert any(r.get("loss_extra") for r in rows)
     policy = load_policy(summary["policy"])
-    delay, groups = policy.delay_inputs
-    assert (delay.history, delay.ages, groups) == (3, True, ["agent"])
+    (spec,) = policy.policy_inputs
+    assert (spec.config.history, spec.config.ages, spec.groups) == (3, True, ("agent",))
     assert len(policy_input_transforms(policy, SPREAD)) == 4  # CatFrames, cast, scale, cat
     # the mixer reads the true observations (privileged), the agents their delayed inputs
     from torchrl_delay.policies.qmix import make_loss_module
@@ -251,3 +251,49 @@ def test_retraining_configs_are_up_to_date():
         text=True,
     )
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_recurrent_qmix_acts_as_it_learns(tmp_path):
+    """The recurrent agent's state travels through the env (primer, is_init) and the Q values of
+    a rollout in step mode equal the loss's unroll of the same episodes; the runner evaluates it."""
+    from torchrl_delay.policies.qmix import hidden_key
+
+    tag = {
+        **TINY_QMIX,
+        "task": "mpe/simple_tag_v3",
+        "total_frames": 200,
+        "agent": {"num_cells": [32], "activation": "relu", "rnn_hidden_dim": 16},
+        "target_update": "hard",
+    }
+    summary = train_qmix(tag, tmp_path, verbose=False)
+    policy = load_policy(summary["policy"])
+    names = [type(t).__name__ for t in policy_input_transforms(policy, "mpe/simple_tag_v3")]
+    assert names == ["InitTracker", "TensorDictPrimer"]
+    env = _env("mpe/simple_tag_v3", policy_input_transforms(policy, "mpe/simple_tag_v3"), 2, 6)
+    check_env_specs(env)
+    td = env.rollout(9, policy, break_when_any_done=False)
+    key = hidden_key("adversary")
+    assert td[key][:, 0].abs().sum() == 0 and td["next", key][:, 0].abs().sum() > 0
+    torch.testing.assert_close(td[key][:, 1:6], td["next", key][:, :5])  # carried by step_mdp
+    assert bool(td["is_init"][:, 6].all()) and td[key][:, 6].abs().sum() == 0  # reset at step 6
+    net = policy[0].module
+    q, _ = net.unroll(td["adversary", "observation"], td["is_init"])
+    torch.testing.assert_close(q, td["adversary", "action_value"])
+    out = run_experiment(
+        load_config(
+            ExperimentConfig,
+            {
+                "task": "mpe/simple_tag_v3",
+                "policy": summary["policy"],
+                "world_model": str(ROOT / "artifacts/world_models/mpe_simple_tag_v3.pt"),
+                "methods": ["undelayed", "stale", "gru_kalman"],
+                "settings": ["fixed:3"],
+                "seeds": [0],
+                "episodes": 3,
+                "max_steps": 10,
+                "out_dir": str(tmp_path / "run"),
+                "progress": False,
+            },
+        )
+    )
+    assert len(out) == 3

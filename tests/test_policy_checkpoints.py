@@ -27,11 +27,12 @@ from torchrl_delay.policies import (
     read_meta,
     save_policy,
 )
+from torchrl_delay.policies.inputs import RecurrentState
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = {"mappo": MAPPOConfig, "qmix": QMIXConfig, "chase": ChaseConfig}
 CONFIG_FILES = sorted(p for a in CONFIGS for p in (ROOT / "configs").glob(f"{a}_*.yaml"))
-SHIPPED = sorted((ROOT / "artifacts" / "policies").glob("*.pt"))
+SHIPPED = sorted((ROOT / "artifacts" / "policies").rglob("*.pt"))
 #: deterministic actions of every shipped policy on fixed random observations
 REFERENCE = json.loads((ROOT / "tests" / "data" / "shipped_policy_actions.json").read_text())
 TASK = "vmas/balance"
@@ -90,6 +91,10 @@ def test_shipped_checkpoint_loads_through_its_config_and_acts_as_recorded(path):
         for g, d in meta["dims"].items()
     }
     td = TensorDict({g: {"observation": o} for g, o in obs.items()}, [4])
+    for spec in getattr(policy, "policy_inputs", []):
+        if isinstance(spec, RecurrentState):  # a recurrent policy at the first step of an episode
+            td.set(spec.key, torch.zeros(4, spec.n_agents, spec.hidden))
+            td.set("is_init", torch.ones(4, 1, dtype=torch.bool))
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         out = policy(td)
     for group, want in REFERENCE[path.stem].items():

@@ -90,6 +90,9 @@ agent:
   activation: relu
   # append a one-hot agent index to each agent's observation
   agent_id: true
+  # 0: a feed-forward agent; > 0: a recurrent agent (the MLP, then a GRU cell of this width, then a
+  # linear Q head: pymarl's RNN agent with num_cells [64], rnn_hidden_dim 64)
+  rnn_hidden_dim: 0
 # the mixer
 mixer:
   # width of the mixing layer

@@ -15,7 +15,7 @@ from torchrl_delay.policies.checkpoint import (
     register_policy_builder,
     save_policy,
 )
-from torchrl_delay.policies.delay_aware import DelayTrainingConfig, policy_input_transforms
+from torchrl_delay.policies.delay_aware import DelayTrainingConfig
 from torchrl_delay.policies.evaluation import evaluate_policy, held_out_evaluation
 from torchrl_delay.policies.heuristic import (
     ChaseConfig,
@@ -24,6 +24,7 @@ from torchrl_delay.policies.heuristic import (
     VmasHeuristicPolicy,
     ZeroAction,
 )
+from torchrl_delay.policies.inputs import policy_input_transforms
 from torchrl_delay.policies.mappo import MAPPO, MAPPOConfig, build_actor, build_critic, train_mappo
 from torchrl_delay.policies.qmix import QMIX, QMIXConfig, train_qmix
 from torchrl_delay.policies.qmix import build_actor as build_qmix_actor

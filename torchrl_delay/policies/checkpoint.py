@@ -25,7 +25,8 @@ Example:
     >>> from torchrl_delay.channel import DelayChannel
 from torchrl_delay.envs import make_env
 from torchrl_delay.layouts import get_layout
-from torchrl_delay.policies.delay_aware import INPUTS_ATTRIBUTE, input_transforms
+from torchrl_delay.policies.delay_aware import DelayInputs, input_transforms
+from torchrl_delay.policies.inputs import add_policy_inputs
     >>> from torchrl_delay.policies.mappo import build_actor
     >>> env = make_env("vmas/balance", num_envs=2, seed=0, max_steps=10)
     >>> config = {"task": "vmas/balance", "env": {"max_steps": 10}, "actor": {"num_cells": [16]}}
@@ -58,7 +59,8 @@ from torchrl_delay.channel import DelayChannel
 from torchrl_delay.config import ConfigError, config_to_dict, load_config
 from torchrl_delay.envs import make_env
 from torchrl_delay.layouts import get_layout
-from torchrl_delay.policies.delay_aware import INPUTS_ATTRIBUTE, input_transforms
+from torchrl_delay.policies.delay_aware import DelayInputs, input_transforms
+from torchrl_delay.policies.inputs import add_policy_inputs
 
 __all__ = [
     "PolicyCheckpointError",
@@ -338,7 +340,7 @@ def load_policy(
     for p in actor.parameters():
         p.requires_grad_(False)
     if inputs:
-        setattr(actor, INPUTS_ATTRIBUTE, (delay, config.groups))
+        add_policy_inputs(actor, DelayInputs(delay, tuple(config.groups)))
     return actor
 
 

@@ -22,8 +22,9 @@ QMIX mixer, read the true observations: centralised training may use what execut
 *Decision*: the history and ages are transforms after the channel that rewrite the group's
 ``observation``, not a second input key, because then the actor, critic and mixer builders, the
 checkpoints and the runner's "the policy reads ``(group, "observation")``" hold unchanged; a loaded
-checkpoint carries its input spec (:func:`policy_input_transforms`), and every env the policy acts
-in (model selection, the shipped evaluation, the experiment runner) appends those transforms last.
+checkpoint carries its input spec (:class:`DelayInputs`, see :mod:`torchrl_delay.policies.inputs`),
+and every env the policy acts in (model selection, the shipped evaluation, the experiment runner)
+appends those transforms last.
 
 Example:
     >>> from torchrl_delay.envs import make_env
@@ -54,20 +55,17 @@ from torchrl.envs.transforms import (
 from torchrl_delay.channel import DelayChannel, UniformDelay
 from torchrl_delay.config import option
 from torchrl_delay.layouts import get_layout
+from torchrl_delay.policies.inputs import policy_input_transforms
 
 __all__ = [
-    "INPUTS_ATTRIBUTE",
+    "DelayInputs",
     "DelayTrainingConfig",
     "distillation_loss",
     "input_transforms",
     "load_teacher",
-    "policy_input_transforms",
     "teacher_targets",
     "training_transforms",
 ]
-
-#: the attribute of a loaded or trained actor that holds its delay-aware input spec
-INPUTS_ATTRIBUTE = "delay_inputs"
 
 
 @dataclass
@@ -178,17 +176,16 @@ def training_transforms(
     return [channel, *input_transforms(config, layout, groups)]
 
 
-def policy_input_transforms(policy, task) -> list[Transform]:
-    """The input transforms ``policy`` needs after the env's channel (``[]`` for most policies).
+@dataclass(frozen=True)
+class DelayInputs:
+    """The input spec of a policy trained with history or ages (a
+    :class:`~torchrl_delay.policies.inputs.PolicyInputs`): :func:`input_transforms` of its config."""
 
-    A checkpoint trained with history or ages carries its spec (``policy.delay_inputs``, set by
-    :func:`~torchrl_delay.policies.load_policy`); every env it acts in appends these last.
-    """
-    spec = getattr(policy, INPUTS_ATTRIBUTE, None)
-    if spec is None:
-        return []
-    config, groups = spec
-    return input_transforms(config, task, groups)
+    config: DelayTrainingConfig
+    groups: tuple[str, ...]
+
+    def transforms(self, layout) -> list[Transform]:
+        return input_transforms(self.config, layout, self.groups)
 
 
 def teacher_targets(teacher: nn.Module, batch, groups: Sequence[str], target: str) -> dict:
@@ -225,10 +222,10 @@ def load_teacher(config, target: str) -> nn.Module | None:
     from torchrl_delay.policies.checkpoint import load_policy
 
     teacher = load_policy(delay.teacher, task=config.task)
-    if getattr(teacher, INPUTS_ATTRIBUTE, None) is not None:
+    if policy_input_transforms(teacher, config.task):
         raise ValueError(
-            f"delay_training.teacher {delay.teacher!r} reads a history or block ages; the teacher "
-            "must be a delay-free policy that reads the plain observation."
+            f"delay_training.teacher {delay.teacher!r} reads more than its observation (a history, "
+            "block ages or a recurrent state); the teacher must be a delay-free feed-forward policy."
         )
     env = make_env(config.task, num_envs=2, seed=0, **config.env)
     with torch.no_grad():

@@ -7,7 +7,8 @@
   ``(group, "action_value")`` into the greedy ``(group, "action")`` in the env's action format
   (categorical indices for ``Categorical`` specs, one-hot for ``OneHot`` specs) plus
   ``(group, "chosen_action_value")``. :func:`build_actor` returns exactly this deterministic, greedy,
-  **stateless** module: it is what ships and what :func:`~torchrl_delay.policies.load_policy` rebuilds.
+  **stateless** module (a recurrent agent also reads and writes its state): it is what ships and
+  what :func:`~torchrl_delay.policies.load_policy` rebuilds.
 * **Exploration** (collection only): :class:`~torchrl.modules.EGreedyModule` after the actor, per-agent
   epsilon annealed linearly in env frames from ``eps_init`` to ``eps_end`` over ``eps_anneal_frames``
   (a function of the frame count, so a resumed run continues the schedule exactly).
@@ -45,12 +46,15 @@
   update, giving ``[batch_episodes, max_steps]`` batches on which TD(λ) runs along time. A row that
   happens to span two episodes is still correct: the done flags cut the λ-returns.
 
-*Decision on the agent*: feed-forward, not recurrent, because the shipped policy must be stateless
-(the delay filter sits in front of it and the runner calls ``env.rollout(policy)`` with no
-recurrent-state primer) and MPE Spread/Tag observations are full state here (positions and velocities
-of every entity), so a recurrent agent has nothing to remember that the observation does not hold.
-The rest of pymarl's recipe that matters (episode batches, TD(λ), target network, many parallel
-envs) is kept.
+*Decision on the agent*: feed-forward by default, because MPE Spread/Tag observations are full
+state here (positions and velocities of every entity), so a recurrent agent has little to remember
+that the observation does not hold, and a stateless policy needs nothing from the env. With
+``agent.rnn_hidden_dim > 0`` the agent is pymarl's recurrent one (:class:`RecurrentAgentQNetwork`:
+MLP, GRU cell, Q head), unrolled along each episode by :class:`RecurrentQMixerLoss`; its hidden state
+travels in the tensordict (``"<group>_rnn_hidden"``, zeroed where ``is_init``), and the actor carries
+the transforms that put it there (:class:`~torchrl_delay.policies.inputs.RecurrentState`:
+``InitTracker`` and a ``TensorDictPrimer``), which the trainer, the evaluations and the experiment
+runner append to every env it acts in.
 
 :class:`QMIX` is this recipe as an :class:`~torchrl_delay.policies.trainer.Algorithm` of the shared
 :class:`~torchrl_delay.policies.trainer.Trainer`; :func:`train_qmix` runs it from a
@@ -90,7 +94,8 @@ from torchrl_delay.config import option
 from torchrl_delay.layouts import get_layout
 from torchrl_delay.policies.checkpoint import group_dims, group_keys, register_policy_builder
 from torchrl_delay.policies.delay_aware import distillation_loss, load_teacher, teacher_targets
-from torchrl_delay.policies.networks import MLPConfig, multi_agent_mlp
+from torchrl_delay.policies.inputs import RecurrentState, add_policy_inputs
+from torchrl_delay.policies.networks import ACTIVATIONS, MLPConfig, multi_agent_mlp
 from torchrl_delay.policies.trainer import Algorithm, TrainConfig, as_config, require, require_range
 
 __all__ = [
@@ -100,6 +105,8 @@ __all__ = [
     "DoubleQMixerLoss",
     "MixerConfig",
     "QMIXConfig",
+    "RecurrentAgentQNetwork",
+    "RecurrentQMixerLoss",
     "ShapingConfig",
     "build_actor",
     "build_exploration_policy",
@@ -121,6 +128,15 @@ class AgentConfig(MLPConfig):
     """The agent Q network: an MLP, optionally fed a one-hot agent index."""
 
     agent_id: bool = option(True, help="append a one-hot agent index to each agent's observation")
+    rnn_hidden_dim: int = option(
+        0,
+        help="0: a feed-forward agent; > 0: a recurrent agent (the MLP, then a GRU cell of this "
+        "width, then a linear Q head: pymarl's RNN agent with num_cells [64], rnn_hidden_dim 64)",
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        require(self.rnn_hidden_dim >= 0, f"rnn_hidden_dim must be >= 0, got {self.rnn_hidden_dim}")
 
 
 @dataclass
@@ -239,11 +255,79 @@ class AgentQNetwork(nn.Module):
         return self.mlp(obs)
 
 
+class RecurrentAgentQNetwork(nn.Module):
+    """pymarl's recurrent agent: MLP encoder, a GRU cell, a linear Q head; shared by the agents.
+
+    Step mode (:meth:`forward`, what the shipped actor runs): ``(obs [*B, A, F], hidden [*B, A, H],
+    is_init [*B, 1]) -> (q [*B, A, n], next hidden)``, the state zeroed where ``is_init``. Sequence
+    mode (:meth:`unroll`, the loss): a ``[B, T]`` batch of episodes from a zero state, and
+    :meth:`next_q` the values of the next observations from the states after each step.
+
+    Example:
+        >>> cfg = AgentConfig(num_cells=[16], activation="relu", rnn_hidden_dim=8)
+        >>> net = RecurrentAgentQNetwork(obs_dim=6, n_actions=5, n_agents=3, cfg=cfg)
+        >>> q, h = net(torch.zeros(4, 3, 6), torch.zeros(4, 3, 8), torch.ones(4, 1, dtype=torch.bool))
+        >>> q.shape, h.shape
+        (torch.Size([4, 3, 5]), torch.Size([4, 3, 8]))
+    """
+
+    def __init__(self, obs_dim: int, n_actions: int, n_agents: int, cfg: AgentConfig) -> None:
+        super().__init__()
+        self.n_agents = n_agents
+        self.agent_id = bool(cfg.agent_id)
+        self.hidden = int(cfg.rnn_hidden_dim)
+        n_in = obs_dim + (n_agents if self.agent_id else 0)
+        layers: list[nn.Module] = []
+        for width in cfg.num_cells:
+            layers += [nn.Linear(n_in, width), ACTIVATIONS[cfg.activation]()]
+            n_in = width
+        self.encoder = nn.Sequential(*layers)
+        self.rnn = nn.GRUCell(n_in, self.hidden)
+        self.head = nn.Linear(self.hidden, n_actions)
+
+    def _cell(self, obs: torch.Tensor, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.agent_id:
+            eye = torch.eye(self.n_agents, dtype=obs.dtype, device=obs.device)
+            obs = torch.cat([obs, eye.expand(*obs.shape[:-1], self.n_agents)], dim=-1)
+        x = self.encoder(obs)
+        lead = x.shape[:-1]
+        h = self.rnn(x.reshape(-1, x.shape[-1]), hidden.reshape(-1, self.hidden))
+        h = h.reshape(*lead, self.hidden)
+        return self.head(h), h
+
+    def forward(
+        self, obs: torch.Tensor, hidden: torch.Tensor, is_init: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        hidden = torch.where(is_init.unsqueeze(-1), torch.zeros_like(hidden), hidden)
+        return self._cell(obs, hidden)
+
+    def unroll(self, obs: torch.Tensor, is_init: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Q values ``[B, T, A, n]`` and the states after each step ``[B, T, A, H]`` of episodes
+        ``obs [B, T, A, F]`` (``is_init [B, T, 1]`` restarts the state inside a row)."""
+        h = obs.new_zeros(*obs.shape[:-1], self.hidden)[:, 0]
+        qs, hs = [], []
+        for t in range(obs.shape[1]):
+            q, h = self(obs[:, t], h, is_init[:, t])
+            qs.append(q)
+            hs.append(h)
+        return torch.stack(qs, 1), torch.stack(hs, 1)
+
+    def next_q(self, next_obs: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+        """Q values of the next observations ``[B, T, A, F]`` from the states after each step."""
+        return self._cell(next_obs, states)[0]
+
+
+def hidden_key(group: str) -> str:
+    """The root key of a recurrent agent's state for ``group`` (``"<group>_rnn_hidden"``)."""
+    return f"{group}_rnn_hidden"
+
+
 def build_actor(config: QMIXConfig | dict, env: EnvBase) -> TensorDictSequential:
     """The greedy QMIX policy of ``config`` for ``env``: ``(group, "observation")`` → ``(group, "action")``.
 
-    Deterministic (argmax of the agent Q network) and stateless; also writes
-    ``(group, "action_value")`` and ``(group, "chosen_action_value")``. The action is in the env's
+    Deterministic (argmax of the agent Q network) and stateless for a feed-forward agent (a
+    recurrent one carries its state, see the module docstring); also writes ``(group,
+    "action_value")`` and ``(group, "chosen_action_value")``. The action is in the env's
     format (indices for a ``Categorical`` spec).
 
     Example:
@@ -257,14 +341,33 @@ def build_actor(config: QMIXConfig | dict, env: EnvBase) -> TensorDictSequential
     config = as_config(QMIXConfig, config)
     keys = _keys(config.group)
     dims = group_dims(env, config.group)
-    net = AgentQNetwork(dims["obs_dim"], dims["action_dim"], dims["n_agents"], config.agent)
-    q = TensorDictModule(net, in_keys=[keys["obs"]], out_keys=[keys["action_value"]])
+    if config.agent.rnn_hidden_dim:
+        net = RecurrentAgentQNetwork(
+            dims["obs_dim"], dims["action_dim"], dims["n_agents"], config.agent
+        )
+        hidden = hidden_key(config.group)
+        q = TensorDictModule(
+            net,
+            in_keys=[keys["obs"], hidden, "is_init"],
+            out_keys=[keys["action_value"], ("next", hidden)],
+        )
+    else:
+        net = AgentQNetwork(dims["obs_dim"], dims["action_dim"], dims["n_agents"], config.agent)
+        q = TensorDictModule(net, in_keys=[keys["obs"]], out_keys=[keys["action_value"]])
     greedy = QValueModule(
         action_value_key=keys["action_value"],
         out_keys=[keys["action"], keys["action_value"], keys["chosen"]],
         action_space=_action_space(env, config.group),
     )
-    return TensorDictSequential(q, greedy)
+    actor = TensorDictSequential(q, greedy)
+    if config.agent.rnn_hidden_dim:
+        add_policy_inputs(actor, recurrent_state(config, dims["n_agents"]))
+    return actor
+
+
+def recurrent_state(config: QMIXConfig, n_agents: int) -> RecurrentState:
+    """The recurrent agent's state spec (its hidden state and ``is_init`` in the env)."""
+    return RecurrentState(hidden_key(config.group), n_agents, config.agent.rnn_hidden_dim)
 
 
 def build_exploration_policy(config: QMIXConfig | dict, env: EnvBase, actor: TensorDictSequential):
@@ -367,6 +470,59 @@ class DoubleQMixerLoss(QMixerLoss):
         return TensorDict({"loss": loss}, [])
 
 
+class RecurrentQMixerLoss(DoubleQMixerLoss):
+    """The QMIX loss of a :class:`RecurrentAgentQNetwork` agent on ``[B, T]`` episode batches.
+
+    The online and target agents are unrolled along each row from a zero state (``is_init`` restarts
+    it where a new episode begins), as pymarl does; the value of step ``t``'s next observation comes
+    from the state after step ``t`` (so a row spanning two episodes stays exact). With ``double_q``
+    the next action is the online agent's argmax, its value the target agent's; the mixing, the
+    TD(λ) target and the loss are :class:`DoubleQMixerLoss`'s.
+    """
+
+    def __init__(self, *args, double_q: bool = True, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.double_q = double_q
+
+    def _agent_values(self, tensordict: TensorDictBase, params) -> tuple:
+        q_module = self.local_value_network[0]
+        obs_key = q_module.in_keys[0]
+        with params.to_module(self.local_value_network, preserve_module_state=False):
+            q, states = q_module.module.unroll(tensordict.get(obs_key), tensordict.get("is_init"))
+            q_next = q_module.module.next_q(tensordict.get(("next", obs_key)), states)
+        return q, q_next
+
+    def forward(self, tensordict: TensorDictBase):
+        keys = self.tensor_keys
+        q, q_next_online = self._agent_values(tensordict, self.local_value_network_params)
+        with torch.no_grad():
+            _, q_next_target = self._agent_values(
+                tensordict, self.target_local_value_network_params
+            )
+            source = q_next_online if self.double_q else q_next_target
+            next_action = source.argmax(-1, keepdim=True)
+            next_chosen = q_next_target.gather(-1, next_action)
+            nxt = tensordict.get("next").clone(False)
+            nxt.set(keys.local_value, next_chosen)
+            with self.target_mixer_network_params.to_module(
+                self.mixer_network, preserve_module_state=False
+            ):
+                self.mixer_network(nxt)
+            next_value = nxt.get(keys.global_value)
+        action = tensordict.get(keys.action)
+        if self.action_space == "one_hot":
+            action = action.argmax(-1)
+        chosen = q.gather(-1, action.unsqueeze(-1))
+        td_copy = tensordict.clone(False)
+        td_copy.set(keys.local_value, chosen)
+        with self.mixer_network_params.to_module(self.mixer_network, preserve_module_state=False):
+            self.mixer_network(td_copy)
+        pred_val = td_copy.get(keys.global_value).squeeze(-1)
+        target = self.value_estimator.value_estimate(td_copy, next_value=next_value).squeeze(-1)
+        loss = distance_loss(pred_val, target.detach(), self.loss_function)
+        return TensorDict({"loss": loss.mean()}, [])
+
+
 def make_loss_module(config: QMIXConfig | dict, env: EnvBase) -> QMixerLoss:
     """``QMixerLoss(delay_value=True)`` over a fresh :func:`build_actor` and a ``QMixer``, group keys.
 
@@ -397,14 +553,16 @@ def make_loss_module(config: QMIXConfig | dict, env: EnvBase) -> QMixerLoss:
         in_keys=[keys["chosen"], state],
         out_keys=["chosen_action_value"],
     )
-    loss_cls = DoubleQMixerLoss if config.double_q else QMixerLoss
-    loss = loss_cls(
-        actor,
-        mixer,
-        delay_value=True,
-        loss_function=config.loss_function,
-        action_space=_action_space(env, config.group),
-    )
+    common = {
+        "delay_value": True,
+        "loss_function": config.loss_function,
+        "action_space": _action_space(env, config.group),
+    }
+    if config.agent.rnn_hidden_dim:
+        loss = RecurrentQMixerLoss(actor, mixer, double_q=config.double_q, **common)
+    else:
+        loss_cls = DoubleQMixerLoss if config.double_q else QMixerLoss
+        loss = loss_cls(actor, mixer, **common)
     loss.set_keys(
         local_value=keys["chosen"],
         global_value="chosen_action_value",
@@ -474,6 +632,7 @@ def team_transitions(
         ("next", *state),
         ("next", "done"),
         ("next", "terminated"),
+        *(["is_init"] if "is_init" in batch else []),  # a recurrent agent's restarts
     )
     out.set(("next", "reward"), reward)
     return out
@@ -566,6 +725,13 @@ class QMIX(Algorithm):
     @property
     def frames_per_batch(self) -> int:
         return self.config.num_envs * self.config.max_steps  # one episode per env per batch
+
+    def env_transforms(self) -> list:
+        cfg = self.config
+        if not cfg.agent.rnn_hidden_dim:
+            return []
+        n_agents = get_layout(cfg.task)[cfg.group].n_agents
+        return recurrent_state(cfg, n_agents).transforms()
 
     def setup(self, env: EnvBase) -> None:
         cfg = self.config

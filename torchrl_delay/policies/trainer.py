@@ -62,11 +62,12 @@ from torchrl_delay.policies.checkpoint import (
     save_policy,
 )
 from torchrl_delay.policies.delay_aware import (
-    INPUTS_ATTRIBUTE,
+    DelayInputs,
     DelayTrainingConfig,
     training_transforms,
 )
 from torchrl_delay.policies.evaluation import FINAL_EVAL_KIND, evaluate_policy, held_out_evaluation
+from torchrl_delay.policies.inputs import add_policy_inputs
 from torchrl_delay.seeding import SeededTransformedEnv
 
 __all__ = [
@@ -259,6 +260,11 @@ class Algorithm(abc.ABC):
         """Kwargs of the training env (default: the config's ``env``)."""
         return dict(self.config.env)
 
+    def env_transforms(self) -> list:
+        """Transforms the algorithm's actor reads through, appended to every env it acts in
+        (default: none; a recurrent agent's state, :class:`~torchrl_delay.policies.inputs.RecurrentState`)."""
+        return []
+
     @abc.abstractmethod
     def setup(self, env: EnvBase) -> None:
         """Build the networks, loss and optimiser for the training ``env``."""
@@ -334,11 +340,18 @@ class Trainer:
 
     def eval_transforms(self):
         """What every evaluation runs behind: the training channel and inputs of a delay-trained
-        policy (model selection and the shipped number are under its training delays), else none."""
-        cfg = self.config
-        if cfg.delay_training is None:
+        policy (model selection and the shipped number are under its training delays) and the
+        algorithm's :meth:`Algorithm.env_transforms` (a recurrent state); ``None`` if nothing."""
+        cfg, algo = self.config, self.algorithm
+        if cfg.delay_training is None and not algo.env_transforms():
             return None
-        return lambda: training_transforms(cfg.delay_training, cfg.task, cfg.groups)
+
+        def make() -> list:
+            delay = cfg.delay_training
+            channel = [] if delay is None else training_transforms(delay, cfg.task, cfg.groups)
+            return [*channel, *algo.env_transforms()]
+
+        return make
 
     def _make_env(self) -> EnvBase:
         cfg = self.config
@@ -528,7 +541,7 @@ class Trainer:
         env = self._make_env()
         algo.setup(env)
         if cfg.delay_training is not None and cfg.delay_training.has_inputs:
-            setattr(algo.actor, INPUTS_ATTRIBUTE, (cfg.delay_training, cfg.groups))
+            add_policy_inputs(algo.actor, DelayInputs(cfg.delay_training, tuple(cfg.groups)))
         self.dims = {g: group_dims(env, g) for g in cfg.groups}
         self.it, self.frames, self.wall, self.cpu0, self.history = 0, 0, 0.0, 0.0, []
         self.best: dict = {"eval_return": -math.inf, "iteration": None, "frames": None}
