@@ -23,9 +23,9 @@ scale; a retrained policy's "undelayed" column is its own delay-free return.
 
 Usage::
 
-    python benchmarks/retrained.py run --task vmas/balance --policy mappo_vmas_balance_dr
-    python benchmarks/retrained.py run --task vmas/balance --all      # every row of the task
-    python benchmarks/retrained.py summary                            # results/retrained/summary.md
+    python benchmarks/retrained.py --task vmas/balance --policy mappo_vmas_balance_dr
+    python benchmarks/retrained.py --task vmas/balance --all      # every row of the task
+    python benchmarks/retrained.py --summary                      # results/retrained/summary.md
 
 Outputs: ``results/retrained/<task>/<policy>/`` (the runner's ``results.csv``, ``table.md``,
 ``settings.json``) and ``results/retrained/summary.md``.
@@ -166,7 +166,7 @@ def task_table(task: str) -> str:
     d = task_dir(task)
     ref = _rows(d / base)
     if not ref:
-        return f"## {task}\n\nnot run: python benchmarks/retrained.py run --task {task} --all\n"
+        return f"## {task}\n\nnot run: python benchmarks/retrained.py --task {task} --all\n"
     undelayed = ref[("undelayed", "none")]
     columns = [("stale", base, "stale"), ("GRU-K", base, "gru_kalman")]
     for v in VARIANTS:
@@ -224,7 +224,7 @@ def task_table(task: str) -> str:
     lines += ["", "Commands:", ""]
     for name in [base, *(n for n in policies(task) if n != base)]:
         if (d / name / "results.csv").exists():
-            lines.append(f"- `python benchmarks/retrained.py run --task {task} --policy {name}`")
+            lines.append(f"- `python benchmarks/retrained.py --task {task} --policy {name}`")
     return "\n".join(lines) + "\n"
 
 
@@ -276,7 +276,7 @@ def summary() -> str:
     parts = [
         "# Delay-aware retraining vs the plug-in filter",
         "",
-        "Written by `python benchmarks/retrained.py summary` from `results/retrained/<task>/`.",
+        "Written by `python benchmarks/retrained.py --summary` from `results/retrained/<task>/`.",
         "",
     ]
     for task in TASKS:
@@ -286,33 +286,35 @@ def summary() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="evaluate one policy (or --all) of a task")
-    r.add_argument("--task", required=True, choices=sorted(TASKS))
-    r.add_argument("--policy", help="a policy name (see policies())")
-    r.add_argument("--all", action="store_true", help="every row of the task")
-    r.add_argument("--workers", type=int, default=None, help="process-pool workers")
-    r.add_argument("--seeds", type=int, nargs="*", default=None, help="override the seeds")
-    r.add_argument("--episodes", type=int, default=None, help="override the episodes")
-    sub.add_parser("summary", help="write results/retrained/summary.md")
-    sub.add_parser("cost", help="print the per-step inference cost of each row kind")
+    parser.add_argument("--task", choices=sorted(TASKS), help="the task whose rows to evaluate")
+    parser.add_argument("--policy", help="one row's policy name (see policies())")
+    parser.add_argument("--all", action="store_true", help="every row of --task")
+    parser.add_argument("--workers", type=int, default=None, help="process-pool workers")
+    parser.add_argument("--seeds", type=int, nargs="*", default=None, help="override the seeds")
+    parser.add_argument("--episodes", type=int, default=None, help="override the episodes")
+    parser.add_argument("--summary", action="store_true", help="write results/retrained/summary.md")
+    parser.add_argument(
+        "--cost", action="store_true", help="print ms per control step of each kind"
+    )
     args = parser.parse_args(argv)
-    if args.command == "run":
+    if args.task:
         names = list(policies(args.task)) if args.all else [args.policy]
         if names == [None]:
-            parser.error("give --policy NAME or --all")
+            parser.error("give --policy NAME or --all with --task")
         for name in names:
             if name not in policies(args.task):
                 parser.error(f"unknown policy {name!r}; choose from {sorted(policies(args.task))}")
             run(args.task, name, args.workers, args.seeds, args.episodes)
-    elif args.command == "summary":
+    if args.summary:
         text = summary()
         (ROOT / RESULTS).mkdir(parents=True, exist_ok=True)
         (ROOT / RESULTS / "summary.md").write_text(text)
         print(text)
-    else:
+    if args.cost:
         for task in TASKS:
             print(task, {k: round(v, 3) for k, v in inference_cost(task).items()})
+    if not (args.task or args.summary or args.cost):
+        parser.error("nothing to do: give --task, --summary or --cost")
     return 0
 
 

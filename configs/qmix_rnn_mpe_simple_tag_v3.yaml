@@ -1,6 +1,8 @@
 # Recurrent QMIX on MPE simple_tag_v3 (the usual MPE recipe, as pymarl's): 3 adversaries chase the
 # scripted fleeing prey; a recurrent agent (64 -> GRU 64 -> Q), episode batches of 32 x 25 steps,
-# TD(lambda), double Q, hard target updates every 50 gradient steps (200 episodes), reward x 0.1.
+# TD(lambda), double Q, hard target updates every 50 gradient steps (200 episodes), reward x 0.1,
+# and potential-based shaping towards the prey (training only: it leaves the optimal policies
+# unchanged; without it the same recipe stayed at the feed-forward QMIX's return, about 2).
 # 32 envs x 25 steps = 800 frames (32 episodes) per iteration.
 # Train: torchrl-delay-train-policy --config configs/qmix_rnn_mpe_simple_tag_v3.yaml --out artifacts/policies
 # the task the policy acts in, one of torchrl_delay.envs.TASKS
@@ -59,7 +61,11 @@ double_q: true
 # the team reward the loss sees is multiplied by this
 reward_scale: 0.1
 # potential-based reward shaping (training only); null: none
-shaping: null
+shaping:
+  # a relative-position block of the task layout, e.g. prey_pos
+  block: prey_pos
+  # the potential is -coeff x the mean distance to the block
+  coeff: 1.0
 # exploration epsilon at frame 0, in [0, 1]
 eps_init: 1.0
 # exploration epsilon after eps_anneal_frames, in [0, 1]

@@ -297,3 +297,34 @@ def test_recurrent_qmix_acts_as_it_learns(tmp_path):
         )
     )
     assert len(out) == 3
+    # world-model data collected with it: the CLI's factory adds the policy's inputs
+    from torchrl_delay.cli.train_world_model import _with_policy_inputs
+    from torchrl_delay.world_model import collect_streams
+
+    layout = get_layout("mpe/simple_tag_v3")
+
+    def factory(num_envs, seed, max_steps):
+        return make_env("mpe/simple_tag_v3", num_envs=num_envs, seed=seed, max_steps=max_steps)
+
+    buffer = collect_streams(
+        _with_policy_inputs(factory, policy, layout),
+        policy=policy,
+        num_envs=2,
+        frames=50,
+        seed=0,
+        max_steps=25,
+        layout=layout,
+        group="adversary",
+    )
+    assert len(buffer) > 0
+    with pytest.raises(KeyError, match="is_init"):  # without them the policy cannot act
+        collect_streams(
+            factory,
+            policy=policy,
+            num_envs=2,
+            frames=50,
+            seed=0,
+            max_steps=25,
+            layout=layout,
+            group="adversary",
+        )

@@ -39,14 +39,16 @@ from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import EnvBase
+from torchrl.envs import Compose, EnvBase
 
+from torchrl_delay.channel import DelayChannel
 from torchrl_delay.config import add_config_arguments, config_from_args, config_to_dict, option
 from torchrl_delay.envs import TASKS
 from torchrl_delay.envs.resolve import is_callable_spec, resolve_env_factory, resolve_layout
 from torchrl_delay.experiments.runner import resolve_policy
 from torchrl_delay.layouts import GroupLayout, ObservationLayout
-from torchrl_delay.policies import VmasHeuristicPolicy, load_policy
+from torchrl_delay.policies import VmasHeuristicPolicy, load_policy, policy_input_transforms
+from torchrl_delay.seeding import SeededTransformedEnv
 from torchrl_delay.world_model import (
     StreamDataConfig,
     WorldModelTrainConfig,
@@ -184,6 +186,21 @@ def collecting_policy(
         env.close(raise_if_closed=False)
 
 
+def _with_policy_inputs(factory: Callable[..., EnvBase], policy, layout) -> Callable[..., EnvBase]:
+    """``factory`` with the input transforms ``policy`` reads through (a recurrent state, a
+    history), behind a delay-free channel: the env collect_streams sees; ``factory`` itself for a
+    policy that reads the plain observation."""
+    if not policy_input_transforms(policy, layout):
+        return factory
+
+    def make(**kwargs) -> EnvBase:
+        transforms = [DelayChannel(layout, emit_packets=False)]
+        transforms += policy_input_transforms(policy, layout)
+        return SeededTransformedEnv(factory(**kwargs), Compose(*transforms))
+
+    return make
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The command's parser: ``[--config FILE] [KEY=VALUE ...]`` over :class:`WorldModelJobConfig`."""
     parser = argparse.ArgumentParser(
@@ -221,9 +238,10 @@ def train_group(
     """Collect the streams of ``group``, train its model, write ``<name>.pt|_curves.json|.png``."""
     layout = job.layout
     t0 = time.perf_counter()
+    policy = collecting_policy(cfg, job, layout[group])
     buffer = collect_streams(
-        job.factory,
-        policy=collecting_policy(cfg, job, layout[group]),
+        _with_policy_inputs(job.factory, policy, layout),
+        policy=policy,
         num_envs=cfg.data.num_envs,
         frames=cfg.data.frames,
         seed=cfg.data.seed,
