@@ -37,6 +37,7 @@ import argparse
 import csv
 import json
 import math
+import os
 import statistics
 import sys
 import time
@@ -50,6 +51,7 @@ from torchrl_delay.experiments.runner import gap_noise
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path("results/retrained")
+COST = RESULTS / "inference_cost.json"
 RETRAINED = "artifacts/policies/retrained"
 
 SETTINGS = [
@@ -62,12 +64,21 @@ SETTINGS = [
 #: settings outside the ``_max6`` policies' training delays (the train/test shift)
 SHIFT = ["fixed:8", "fixed:10", "fixed:12"]
 
+#: task -> (delay-free policy, stem of the retrained policies, the task's paper config)
 TASKS = {
     "mpe/simple_spread_v3": (
         "qmix_mpe_simple_spread_v3",
+        "qmix_mpe_simple_spread_v3",
         "configs/paper/mpe_simple_spread_v3.yaml",
     ),
-    "vmas/balance": ("mappo_vmas_balance", "configs/paper/vmas_balance.yaml"),
+    # the scripted chase predators (the learned Tag QMIX barely catches the prey); the retrained
+    # policies are QMIX students
+    "mpe/simple_tag_v3": (
+        "chase_mpe_simple_tag_v3",
+        "qmix_mpe_simple_tag_v3",
+        "configs/paper/mpe_simple_tag_v3_chase.yaml",
+    ),
+    "vmas/balance": ("mappo_vmas_balance", "mappo_vmas_balance", "configs/paper/vmas_balance.yaml"),
 }
 
 VARIANTS = ["dr", "dr_h", "dr_h_kd"]
@@ -76,14 +87,14 @@ LABELS = {"dr": "DR", "dr_h": "DR+H", "dr_h_kd": "DR+H+KD"}
 
 def policies(task: str) -> dict[str, tuple[str, list[str]]]:
     """``{policy name: (checkpoint, methods)}`` of every row of ``task``."""
-    base = TASKS[task][0]
+    base, stem, _ = TASKS[task]
     out = {base: (f"artifacts/policies/{base}.pt", ["undelayed", "stale", "gru_kalman"])}
     for v in VARIANTS:
         methods = ["undelayed", "stale", "gru_kalman"] if v == "dr" else ["undelayed", "stale"]
-        out[f"{base}_{v}"] = (f"{RETRAINED}/{base}_{v}.pt", methods)
+        out[f"{stem}_{v}"] = (f"{RETRAINED}/{stem}_{v}.pt", methods)
         for suffix in ("_max6", "_2x"):
-            out[f"{base}_{v}{suffix}"] = (
-                f"{RETRAINED}/{base}_{v}{suffix}.pt",
+            out[f"{stem}_{v}{suffix}"] = (
+                f"{RETRAINED}/{stem}_{v}{suffix}.pt",
                 ["undelayed", "stale"],
             )
     return out
@@ -111,7 +122,7 @@ def run(task: str, name: str, workers: int | None, seeds: list[int] | None, epis
         overrides.append(f"seeds={json.dumps(seeds)}")
     if episodes:
         overrides.append(f"episodes={episodes}")
-    cfg = load_config(ExperimentConfig, ROOT / TASKS[task][1], overrides)
+    cfg = load_config(ExperimentConfig, ROOT / TASKS[task][2], overrides)
     t0 = time.time()
     run_experiment(cfg)
     print(f"{task} {name}: {time.time() - t0:.0f} s -> {cfg.out_dir}")
@@ -151,7 +162,7 @@ def _cost(name: str, policy: str) -> tuple[float, str]:
 
 def _world_model_cost(task: str) -> float:
     """CPU-minutes (single-threaded wall) to collect the default world model's data and train it."""
-    cfg = load_config(ExperimentConfig, ROOT / TASKS[task][1])
+    cfg = load_config(ExperimentConfig, ROOT / TASKS[task][2])
     paths = cfg.world_model if isinstance(cfg.world_model, dict) else {"": cfg.world_model}
     total = 0.0
     for p in paths.values():
@@ -162,7 +173,7 @@ def _world_model_cost(task: str) -> float:
 
 
 def task_table(task: str) -> str:
-    base = TASKS[task][0]
+    base, stem, _ = TASKS[task]
     d = task_dir(task)
     ref = _rows(d / base)
     if not ref:
@@ -170,12 +181,12 @@ def task_table(task: str) -> str:
     undelayed = ref[("undelayed", "none")]
     columns = [("stale", base, "stale"), ("GRU-K", base, "gru_kalman")]
     for v in VARIANTS:
-        columns.append((LABELS[v], f"{base}_{v}", "stale"))
-    columns.append(("GRU-K+DR", f"{base}_dr", "gru_kalman"))
+        columns.append((LABELS[v], f"{stem}_{v}", "stale"))
+    columns.append(("GRU-K+DR", f"{stem}_dr", "gru_kalman"))
     for v in VARIANTS:
-        columns.append((LABELS[v] + " 2x", f"{base}_{v}_2x", "stale"))
+        columns.append((LABELS[v] + " 2x", f"{stem}_{v}_2x", "stale"))
     for v in VARIANTS:
-        columns.append((LABELS[v] + " 0-6", f"{base}_{v}_max6", "stale"))
+        columns.append((LABELS[v] + " 0-6", f"{stem}_{v}_max6", "stale"))
     runs = {name: _rows(d / name) for _, name, _ in columns}
     columns = [c for c in columns if runs[c[1]]]
     lines = [f"## {task}", ""]
@@ -211,16 +222,30 @@ def task_table(task: str) -> str:
         rhos = [(v - _mean(stale)) / gap if gap > max(noise, 1e-9) else math.nan for v in vals[1:]]
         label = s + (" *" if s in SHIFT else "")
         lines.append("| " + " | ".join([label, *map(_fmt, vals), *map(_fmt, rhos)]) + " |")
-    lines += ["", "Cost (CPU-minutes, one core):", ""]
-    lines += ["| what | CPU-min | frames |", "|---|---|---|"]
+    lines += [
+        "",
+        "Cost (minutes of one core: training runs' CPU time from their curves; the world "
+        "model's collection and training wall time, single-threaded, from its curves file):",
+        "",
+    ]
+    lines += ["| what | minutes | frames |", "|---|---|---|"]
     lines.append(f"| world model (collect + train), plug-in | {_world_model_cost(task):.1f} | |")
     for name, (path, _) in policies(task).items():
         if name == base or not (ROOT / path).exists():
             continue
         minutes, frames = _cost(name, path)
-        lines.append(f"| retrain {name.removeprefix(base + '_')} | {minutes:.1f} | {frames} |")
+        lines.append(f"| retrain {name.removeprefix(stem + '_')} | {minutes:.1f} | {frames} |")
     minutes, frames = _cost(base, f"artifacts/policies/{base}.pt")
     lines.append(f"| (the delay-free policy's own training) | {minutes:.1f} | {frames} |")
+    if (ROOT / COST).exists():
+        costs = json.loads((ROOT / COST).read_text())
+        per_step = costs.get(task, {})
+        lines += [
+            "",
+            "Inference, ms per control step (one env, delay 6, env step included; "
+            f"`--cost`, load average {costs['load_average']:.1f}): "
+            + ", ".join(f"{k} {v:.1f}" for k, v in per_step.items()),
+        ]
     lines += ["", "Commands:", ""]
     for name in [base, *(n for n in policies(task) if n != base)]:
         if (d / name / "results.csv").exists():
@@ -228,48 +253,43 @@ def task_table(task: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def inference_cost(task: str, repeats: int = 200) -> dict[str, float]:
-    """ms per control step (one env) of the delay-free policy stale, behind the GRU-Kalman filter,
-    and of the DR + H policy behind its history transforms (medians of interleaved steps)."""
+def inference_cost(task: str, steps: int = 100, repeats: int = 5) -> dict[str, float]:
+    """ms per control step (one env, delay 6) of the delay-free policy on the stale view, behind the
+    GRU-Kalman filter, and of the DR + H policy behind its history transforms: the median of
+    ``repeats`` interleaved roll-outs of ``steps`` steps (env step included in each)."""
     from torchrl.envs import Compose
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+    from torchrl_delay.config import config_to_dict
     from torchrl_delay.experiments.runner import _Context
     from torchrl_delay.experiments.settings import parse_setting
     from torchrl_delay.seeding import SeededTransformedEnv
 
-    base = TASKS[task][0]
-    cfg = load_config(ExperimentConfig, ROOT / TASKS[task][1], ["episodes=1"])
-    out = {}
-    from torchrl_delay.config import config_to_dict
-
+    base, stem, paper = TASKS[task]
+    cfg = config_to_dict(load_config(ExperimentConfig, ROOT / paper, ["episodes=2"]))
+    cases = {}
     for label, policy, method in (
         ("stale", f"artifacts/policies/{base}.pt", "stale"),
         ("gru_kalman", f"artifacts/policies/{base}.pt", "gru_kalman"),
-        ("dr_h (stale view + history)", f"{RETRAINED}/{base}_dr_h.pt", "stale"),
+        ("dr_h", f"{RETRAINED}/{stem}_dr_h.pt", "stale"),
     ):
         if not (ROOT / policy).exists():
             continue
-        c = config_to_dict(cfg)
-        c.update(policy=policy, methods=[method])
-        ctx = _Context(c)
+        ctx = _Context({**cfg, "policy": policy, "methods": [method]})
         env = SeededTransformedEnv(
-            ctx.make_base(num_envs=1, seed=0, max_steps=c["max_steps"]),
+            ctx.make_base(num_envs=1, seed=0, max_steps=cfg["max_steps"]),
             Compose(*ctx.transforms(method, parse_setting("fixed:6"))),
         )
         env.set_seed(0)
-        td = env.reset()
-        times = []
-        with torch.inference_mode():
-            for _i in range(repeats):
+        cases[label] = (env, ctx.policy)
+    times: dict[str, list[float]] = {k: [] for k in cases}
+    with torch.inference_mode(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(repeats):
+            for label, (env, policy) in cases.items():
                 t0 = time.perf_counter()
-                td = ctx.policy(td)
-                td = env.step(td)
-                times.append(time.perf_counter() - t0)
-                td = env.step_mdp(td) if hasattr(env, "step_mdp") else td["next"]
-                if bool(td.get("done", torch.zeros(1, dtype=torch.bool)).any()):
-                    td = env.reset()
-        out[label] = 1000 * statistics.median(times[10:])
-    return out
+                env.rollout(steps, policy, break_when_any_done=False)
+                times[label].append((time.perf_counter() - t0) / steps)
+    return {k: 1000 * statistics.median(v) for k, v in times.items()}
 
 
 def summary() -> str:
@@ -311,8 +331,11 @@ def main(argv: list[str] | None = None) -> int:
         (ROOT / RESULTS / "summary.md").write_text(text)
         print(text)
     if args.cost:
-        for task in TASKS:
-            print(task, {k: round(v, 3) for k, v in inference_cost(task).items()})
+        costs = {task: inference_cost(task) for task in TASKS}
+        costs["load_average"] = os.getloadavg()[0]
+        (ROOT / RESULTS).mkdir(parents=True, exist_ok=True)
+        (ROOT / COST).write_text(json.dumps(costs, indent=2) + "\n")
+        print(json.dumps(costs, indent=2))
     if not (args.task or args.summary or args.cost):
         parser.error("nothing to do: give --task, --summary or --cost")
     return 0

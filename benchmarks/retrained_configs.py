@@ -5,7 +5,8 @@ hyperparameters) with a ``delay_training`` block (:mod:`torchrl_delay.policies.d
 
 * ``dr``: the randomised channel only (uniform per-packet delay on ``[0, 12]``);
 * ``dr_h``: plus the last 9 delayed observations and the block ages as inputs (RDC's window);
-* ``dr_h_kd``: plus distillation from the task's shipped delay-free policy;
+* ``dr_h_kd``: plus distillation from the task's shipped delay-free policy (on Tag the scripted
+  chase predators, through their actions);
 * ``*_max6``: the same trained with delays ``[0, 6]`` only (the train/test shift is measured at
   delays 8-12).
 
@@ -34,10 +35,29 @@ OUT = ROOT / "configs" / "retrained"
 POLICIES = "artifacts/policies"
 RETRAINED = "artifacts/policies/retrained"
 
-#: delay-free config of each task: (config file, config class)
+#: delay-free training config of each task: (config file, config class, distillation teacher,
+#: which runs: ``"all"`` or the full-range 1x runs only)
 BASES = {
-    "mpe_simple_spread_v3": ("configs/qmix_mpe_simple_spread_v3.yaml", QMIXConfig),
-    "vmas_balance": ("configs/mappo_vmas_balance.yaml", MAPPOConfig),
+    "mpe_simple_spread_v3": (
+        "configs/qmix_mpe_simple_spread_v3.yaml",
+        QMIXConfig,
+        "artifacts/policies/qmix_mpe_simple_spread_v3.pt",
+        "all",
+    ),
+    "vmas_balance": (
+        "configs/mappo_vmas_balance.yaml",
+        MAPPOConfig,
+        "artifacts/policies/mappo_vmas_balance.pt",
+        "all",
+    ),
+    # Tag's delay-free policy is the scripted chase predators (its learned QMIX barely catches the
+    # prey): the students are QMIX, distilled from the chase predators' actions
+    "mpe_simple_tag_v3": (
+        "configs/qmix_mpe_simple_tag_v3.yaml",
+        QMIXConfig,
+        "artifacts/policies/chase_mpe_simple_tag_v3.pt",
+        "1x",
+    ),
 }
 
 #: variant -> delay_training without the delay range and teacher
@@ -60,7 +80,7 @@ def base_frames(name: str) -> int:
 def configs() -> dict[str, tuple[str, object]]:
     """``{file stem: (header comment, config)}`` of every retraining run."""
     out = {}
-    for _task, (path, cls) in BASES.items():
+    for _task, (path, cls, teacher, runs) in BASES.items():
         base = load_config(cls, ROOT / path)
         frames = base_frames(base.name)
         for variant, spec in VARIANTS.items():
@@ -68,13 +88,15 @@ def configs() -> dict[str, tuple[str, object]]:
                 for budget, mult in (("", 1), ("_2x", 2)):
                     if budget and suffix:  # twice the budget: the full-range runs only
                         continue
+                    if runs == "1x" and (budget or suffix):
+                        continue
                     name = f"{base.name}_{variant}{suffix}"
                     delay_training = {
                         "delay": delay,
                         **{k: v for k, v in spec.items() if k != "kd"},
                     }
                     if spec.get("kd"):
-                        delay_training["teacher"] = f"{POLICIES}/{base.name}.pt"
+                        delay_training["teacher"] = teacher
                     cfg = load_config(
                         cls,
                         ROOT / path,
@@ -92,7 +114,7 @@ def configs() -> dict[str, tuple[str, object]]:
                     what = {
                         "dr": "DR (randomised delays, the delay-unaware view)",
                         "dr_h": "DR + H (9 delayed observations and the block ages as inputs)",
-                        "dr_h_kd": "DR + H + KD (plus distillation from the delay-free policy)",
+                        "dr_h_kd": f"DR + H + KD (plus distillation from {Path(teacher).stem})",
                     }[variant]
                     header = (
                         f"# {base.task} {cls.ALGORITHM.upper()}, delay-aware retraining: {what};\n"

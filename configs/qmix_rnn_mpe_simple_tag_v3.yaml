@@ -2,9 +2,10 @@
 # scripted fleeing prey; a recurrent agent (64 -> GRU 64 -> Q), episode batches of 32 x 25 steps,
 # TD(lambda), double Q, hard target updates every 50 gradient steps (200 episodes), reward x 0.1,
 # and potential-based shaping towards the prey (training only: it leaves the optimal policies
-# unchanged; without it the same recipe stayed at the feed-forward QMIX's return, about 2).
-# 32 envs x 25 steps = 800 frames (32 episodes) per iteration.
-# Train: torchrl-delay-train-policy --config configs/qmix_rnn_mpe_simple_tag_v3.yaml --out artifacts/policies
+# unchanged). 32 envs x 25 steps = 800 frames (32 episodes) per iteration. Neither this run nor the
+# same without shaping learned to catch the prey (greedy return at the random policy's level over
+# 248k and 128k frames): results/policies/tag_recurrent_qmix/ holds the curves.
+# Train: torchrl-delay-train-policy --config configs/qmix_rnn_mpe_simple_tag_v3.yaml
 # the task the policy acts in, one of torchrl_delay.envs.TASKS
 task: mpe/simple_tag_v3
 # the algorithm, 'mappo', 'qmix' or 'chase' (picks the trainer); null means the one of this config

@@ -26,7 +26,7 @@ from torchrl_delay.policies import (
     train_mappo,
     train_qmix,
 )
-from torchrl_delay.policies.delay_aware import input_transforms, training_transforms
+from torchrl_delay.policies.delay_aware import input_transforms, load_teacher, training_transforms
 from torchrl_delay.seeding import SeededTransformedEnv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -215,9 +215,10 @@ def test_mappo_distillation_and_privileged_critic(tmp_path):
     with pytest.raises(PolicyCheckpointError, match="is a policy for task"):
         train_mappo({**cfg, "delay_training": {"teacher": SPREAD_TEACHER}}, tmp_path, verbose=False)
     chase = str(ROOT / "artifacts/policies/chase_mpe_simple_tag_v3.pt")
-    tag = {**TINY_QMIX, "task": "mpe/simple_tag_v3", "delay_training": {"teacher": chase}}
-    with pytest.raises(ValueError, match="distils a teacher of its own kind"):
-        train_qmix(tag, tmp_path, verbose=False)
+    tag = {**cfg, "task": "mpe/simple_tag_v3", "env": {"max_steps": 25}}
+    tag["delay_training"] = {"teacher": chase}
+    with pytest.raises(ValueError, match="distils a teacher that does"):  # no action means
+        load_teacher(load_config(MAPPOConfig, tag), ("loc",))
 
 
 def test_distillation_pulls_the_student_to_the_teacher(tmp_path):
@@ -241,6 +242,28 @@ def test_distillation_pulls_the_student_to_the_teacher(tmp_path):
         return float((got - want).pow(2).mean())
 
     assert err(kd["policy"]) < 0.5 * err(no["policy"])
+
+
+def test_a_scripted_teacher_is_distilled_through_its_actions(tmp_path):
+    """QMIX distils the scripted Tag predators (no Q values) by cross-entropy on their actions:
+    with a large kd_coeff the student's greedy actions agree with the teacher's far above chance."""
+    chase = str(ROOT / "artifacts/policies/chase_mpe_simple_tag_v3.pt")
+    cfg = {
+        **TINY_QMIX,
+        "task": "mpe/simple_tag_v3",
+        "total_frames": 2400,
+        "lr": 1e-3,
+        "updates_per_batch": 8,
+        "delay_training": {"delay": [0, 0], "teacher": chase, "kd_coeff": 10.0},
+    }
+    summary = train_qmix(cfg, tmp_path, verbose=False)
+    teacher, student = load_policy(chase), load_policy(summary["policy"])
+    env = _env("mpe/simple_tag_v3", [], 8, 25, seed=5)
+    td = env.rollout(25, teacher)
+    with torch.no_grad():
+        want = teacher(td.clone())["adversary", "action"]
+        got = student(td.clone())["adversary", "action"]
+    assert float((want == got).float().mean()) > 0.6  # chance: about 0.2 (5 actions)
 
 
 def test_retraining_configs_are_up_to_date():

@@ -32,7 +32,11 @@ from torchrl_delay.policies.inputs import RecurrentState
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = {"mappo": MAPPOConfig, "qmix": QMIXConfig, "chase": ChaseConfig}
 CONFIG_FILES = sorted(p for a in CONFIGS for p in (ROOT / "configs").glob(f"{a}_*.yaml"))
-SHIPPED = sorted((ROOT / "artifacts" / "policies").rglob("*.pt"))
+SHIPPED = sorted(
+    p
+    for p in (ROOT / "artifacts" / "policies").rglob("*.pt")
+    if not p.stem.endswith("_train_state")
+)
 #: deterministic actions of every shipped policy on fixed random observations
 REFERENCE = json.loads((ROOT / "tests" / "data" / "shipped_policy_actions.json").read_text())
 TASK = "vmas/balance"

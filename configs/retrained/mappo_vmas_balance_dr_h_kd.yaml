@@ -1,4 +1,4 @@
-# vmas/balance MAPPO, delay-aware retraining: DR + H + KD (plus distillation from the delay-free policy);
+# vmas/balance MAPPO, delay-aware retraining: DR + H + KD (plus distillation from mappo_vmas_balance);
 # trained with per-packet delays uniform on 0..12 steps, 540000 frames (1x the delay-free run's 540000).
 # Train: torchrl-delay-train-policy --config configs/retrained/mappo_vmas_balance_dr_h_kd.yaml --out artifacts/policies/retrained
 # the task the policy acts in, one of torchrl_delay.envs.TASKS

@@ -1,4 +1,4 @@
-# mpe/simple_spread_v3 QMIX, delay-aware retraining: DR + H + KD (plus distillation from the delay-free policy);
+# mpe/simple_spread_v3 QMIX, delay-aware retraining: DR + H + KD (plus distillation from qmix_mpe_simple_spread_v3);
 # trained with per-packet delays uniform on 0..12 steps, 1152000 frames (2x the delay-free run's 576000).
 # Train: torchrl-delay-train-policy --config configs/retrained/qmix_mpe_simple_spread_v3_dr_h_kd_2x.yaml --out artifacts/policies/retrained
 # the task the policy acts in, one of torchrl_delay.envs.TASKS

@@ -22,11 +22,7 @@ a config the algorithm rejects, another task or other dims, weights that do not 
 Example:
     >>> import tempfile, torch
     >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
-    >>> from torchrl_delay.channel import DelayChannel
-from torchrl_delay.envs import make_env
-from torchrl_delay.layouts import get_layout
-from torchrl_delay.policies.delay_aware import DelayInputs, input_transforms
-from torchrl_delay.policies.inputs import add_policy_inputs
+    >>> from torchrl_delay.envs import make_env
     >>> from torchrl_delay.policies.mappo import build_actor
     >>> env = make_env("vmas/balance", num_envs=2, seed=0, max_steps=10)
     >>> config = {"task": "vmas/balance", "env": {"max_steps": 10}, "actor": {"num_cells": [16]}}

@@ -14,7 +14,8 @@ their simplest faithful form:
   group's ``observation``. The policy's architecture is the task's; only its input is wider.
 * **DR + H + KD** (``teacher``): plus distillation from a delay-free policy that sees the true
   observation (the channel's ``true_observation``), during training only: the student's Q values
-  (QMIX) or action means (MAPPO) regress the teacher's, weighted by ``kd_coeff``.
+  (QMIX) or action means (MAPPO) regress the teacher's, weighted by ``kd_coeff``; a teacher without
+  Q values (a scripted discrete policy) is distilled through its actions (cross-entropy).
 
 With ``privileged_critic`` (default) the centralised parts that never act, the MAPPO critic and the
 QMIX mixer, read the true observations: centralised training may use what execution cannot.
@@ -32,9 +33,10 @@ Example:
     >>> from torchrl.envs import Compose
     >>> config = DelayTrainingConfig(delay=[0, 12], history=9, ages=True)
     >>> base = make_env("mpe/simple_spread_v3", num_envs=2, seed=0, max_steps=5)
-    >>> env = SeededTransformedEnv(base, Compose(*training_transforms(config, "mpe/simple_spread_v3", ["agent"])))
-    >>> env.observation_spec["agent", "observation"].shape  # 9 x 18 delayed features + 2 block ages
-    torch.Size([2, 3, 164])
+    >>> transforms = training_transforms(config, "mpe/simple_spread_v3", ["agent"])
+    >>> env = SeededTransformedEnv(base, Compose(*transforms))
+    >>> env.observation_spec["agent", "observation"].shape  # 5 block ages + 9 x 18 delayed features
+    torch.Size([2, 3, 167])
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ from torchrl_delay.policies.inputs import policy_input_transforms
 __all__ = [
     "DelayInputs",
     "DelayTrainingConfig",
+    "action_distillation_loss",
     "distillation_loss",
     "input_transforms",
     "load_teacher",
@@ -205,19 +208,22 @@ def teacher_targets(teacher: nn.Module, batch, groups: Sequence[str], target: st
     return {g: out.get((g, target)) for g in groups}
 
 
-def load_teacher(config, target: str) -> nn.Module | None:
-    """The distillation teacher of a trainer ``config`` (``None`` without ``delay_training.teacher``).
+def load_teacher(config, targets: Sequence[str]) -> tuple[nn.Module, str] | tuple[None, None]:
+    """The distillation teacher of a trainer ``config`` and the entry it is distilled through
+    (``(None, None)`` without ``delay_training.teacher``).
 
     The teacher is a delay-free checkpoint of the same task (it reads the plain observation, fed the
-    true one by :func:`teacher_targets`) that writes ``(group, target)`` for every group the student
-    acts for: ``"action_value"`` for a QMIX student, ``"loc"`` for a MAPPO student.
+    true one by :func:`teacher_targets`); the target is the first of ``targets`` it writes for every
+    group the student acts for: a QMIX student takes ``"action_value"`` (a QMIX teacher's Q values)
+    or ``"action"`` (any discrete teacher, e.g. the scripted Tag predators: its greedy action), a
+    MAPPO student ``"loc"`` (the action means).
 
     Raises:
-        ValueError: the teacher reads history or ages itself, or does not write ``target``.
+        ValueError: the teacher reads more than its observation, or writes none of ``targets``.
     """
     delay = config.delay_training
     if delay is None or delay.teacher is None:
-        return None
+        return None, None
     from torchrl_delay.envs import make_env
     from torchrl_delay.policies.checkpoint import load_policy
 
@@ -231,14 +237,28 @@ def load_teacher(config, target: str) -> nn.Module | None:
     with torch.no_grad():
         out = teacher(env.reset())
     env.close()
-    missing = [g for g in config.groups if (g, target) not in out.keys(True)]
-    if missing:
-        raise ValueError(
-            f"delay_training.teacher {delay.teacher!r} writes no {target!r} for groups {missing}; "
-            f"a {config.algorithm} student distils a teacher of its own kind "
-            "(QMIX: Q values, MAPPO: action means)."
-        )
-    return teacher
+    for target in targets:
+        if all((g, target) in out.keys(True) for g in config.groups):
+            return teacher, target
+    raise ValueError(
+        f"delay_training.teacher {delay.teacher!r} writes none of {list(targets)} for the groups "
+        f"{config.groups}; a {config.algorithm} student distils a teacher that does "
+        "(QMIX: Q values or discrete actions, MAPPO: action means)."
+    )
+
+
+def action_distillation_loss(q: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of the teacher's discrete ``action`` (indices ``[...]`` or one-hot
+    ``[..., n]``) under ``softmax(q)``: the student's greedy action is pulled to the teacher's.
+
+    Example:
+        >>> q = torch.tensor([[0.0, 10.0], [10.0, 0.0]])
+        >>> action_distillation_loss(q, torch.tensor([1, 0])) < 1e-3
+        tensor(True)
+    """
+    if action.shape == q.shape:  # one-hot
+        action = action.argmax(-1)
+    return torch.nn.functional.cross_entropy(q.reshape(-1, q.shape[-1]), action.reshape(-1).long())
 
 
 def distillation_loss(student: torch.Tensor, teacher: torch.Tensor) -> torch.Tensor:

@@ -488,7 +488,7 @@ class MAPPO(Algorithm):
             sampler=SamplerWithoutReplacement(),
             batch_size=cfg.minibatch_size,
         )
-        self.teacher = load_teacher(cfg, "loc")
+        self.teacher, _ = load_teacher(cfg, ("loc",))
 
     def _distillation(self, sample) -> torch.Tensor:
         """``kd_coeff`` x the squared distance of the student's action means to the teacher's."""

@@ -93,7 +93,12 @@ from torchrl.objectives.utils import _select_action_value, distance_loss
 from torchrl_delay.config import option
 from torchrl_delay.layouts import get_layout
 from torchrl_delay.policies.checkpoint import group_dims, group_keys, register_policy_builder
-from torchrl_delay.policies.delay_aware import distillation_loss, load_teacher, teacher_targets
+from torchrl_delay.policies.delay_aware import (
+    action_distillation_loss,
+    distillation_loss,
+    load_teacher,
+    teacher_targets,
+)
 from torchrl_delay.policies.inputs import RecurrentState, add_policy_inputs
 from torchrl_delay.policies.networks import ACTIVATIONS, MLPConfig, multi_agent_mlp
 from torchrl_delay.policies.trainer import Algorithm, TrainConfig, as_config, require, require_range
@@ -757,15 +762,28 @@ class QMIX(Algorithm):
         )
         self.n_agents = group_dims(env, cfg.group)["n_agents"]
         self.updates = 0
-        self.teacher = load_teacher(cfg, "action_value")
+        self.teacher, self.teacher_target = load_teacher(cfg, ("action_value", "action"))
 
     def _distillation(self, sample: TensorDictBase) -> torch.Tensor:
-        """``kd_coeff`` x the squared distance of the student's Q values to the teacher's."""
+        """``kd_coeff`` x the squared distance of the student's Q values to the teacher's, or the
+        cross-entropy of the teacher's actions under the student's softmax Q."""
         group = self.config.group
-        q = self.actor[0](sample.select((group, "observation")))
-        return self.config.delay_training.kd_coeff * distillation_loss(
-            q.get((group, "action_value")), sample.get((group, "teacher_action_value"))
-        )
+        q = self._student_q(sample)
+        teacher = sample.get((group, f"teacher_{self.teacher_target}"))
+        if self.teacher_target == "action":
+            kd = action_distillation_loss(q, teacher)
+        else:
+            kd = distillation_loss(q, teacher)
+        return self.config.delay_training.kd_coeff * kd
+
+    def _student_q(self, sample: TensorDictBase) -> torch.Tensor:
+        group = self.config.group
+        module = self.actor[0]
+        if self.config.agent.rnn_hidden_dim:
+            return module.module.unroll(sample.get((group, "observation")), sample.get("is_init"))[
+                0
+            ]
+        return module(sample.select((group, "observation"))).get((group, "action_value"))
 
     def begin(self, frames: int) -> None:
         self.egreedy.eps.fill_(epsilon_at(self.config, frames))
@@ -776,8 +794,9 @@ class QMIX(Algorithm):
             batch, cfg.group, cfg.reward_scale, self.potential, cfg.gamma, state_key(cfg)
         )
         if self.teacher is not None:
-            q = teacher_targets(self.teacher, batch, [cfg.group], "action_value")[cfg.group]
-            transitions.set((cfg.group, "teacher_action_value"), q)
+            target = self.teacher_target
+            out = teacher_targets(self.teacher, batch, [cfg.group], target)[cfg.group]
+            transitions.set((cfg.group, f"teacher_{target}"), out)
         self.rb.extend(transitions)
         stats = {"loss": float("nan"), "grad_norm": float("nan")}
         if len(self.rb) >= max(cfg.learning_starts_episodes, cfg.batch_episodes):
