@@ -236,7 +236,8 @@ def task_table(task: str) -> str:
         minutes, frames = _cost(name, path)
         lines.append(f"| retrain {name.removeprefix(stem + '_')} | {minutes:.1f} | {frames} |")
     minutes, frames = _cost(base, f"artifacts/policies/{base}.pt")
-    lines.append(f"| (the delay-free policy's own training) | {minutes:.1f} | {frames} |")
+    own = "scripted, no training" if math.isnan(minutes) else f"{minutes:.1f}"
+    lines.append(f"| (the delay-free policy's own training) | {own} | {frames} |")
     if (ROOT / COST).exists():
         costs = json.loads((ROOT / COST).read_text())
         per_step = costs.get(task, {})
@@ -292,12 +293,69 @@ def inference_cost(task: str, steps: int = 100, repeats: int = 5) -> dict[str, f
     return {k: 1000 * statistics.median(v) for k, v in times.items()}
 
 
+def _rho(runs: dict, name: str, method: str, setting: str, ref: dict) -> float:
+    undelayed, stale = ref[("undelayed", "none")], ref.get(("stale", setting))
+    value = runs.get(name, {}).get((method, setting))
+    if stale is None or value is None:
+        return math.nan
+    gap = _mean(undelayed) - _mean(stale)
+    noise = gap_noise(undelayed, stale)
+    return (_mean(value) - _mean(stale)) / gap if gap > max(noise, 1e-9) else math.nan
+
+
+def headline() -> str:
+    """One row per task: the plug-in filter against the best retrained variant at d = 6 and 12,
+    the U[0, 6]-trained variants outside their training delays (mean of d = 8, 10, 12), the
+    delay-free returns and the costs."""
+    lines = [
+        "| task | plug-in GRU-K ρ d=6 / d=12 | best retrained ρ d=6 / d=12 | retrained on U[0, 6], "
+        "ρ at d = 8-12: best / plug-in | delay-free return: policy / best retrained | "
+        "minutes: world model / best retraining |",
+        "|---|---|---|---|---|---|",
+    ]
+    for task in TASKS:
+        base, stem, _ = TASKS[task]
+        d = task_dir(task)
+        ref = _rows(d / base)
+        if not ref:
+            continue
+        names = [f"{stem}_{v}" for v in VARIANTS] + [f"{stem}_{v}_2x" for v in VARIANTS]
+        runs = {n: _rows(d / n) for n in [base, *names, *(f"{stem}_{v}_max6" for v in VARIANTS)]}
+        done = [n for n in names if runs[n]]
+        if not done:
+            continue
+        best = max(done, key=lambda n: _rho(runs, n, "stale", "fixed:6", ref))
+        label = LABELS[best.removeprefix(stem + "_").removesuffix("_2x")]
+        label += " 2x" if best.endswith("_2x") else ""
+        max6 = [f"{stem}_{v}_max6" for v in VARIANTS if runs[f"{stem}_{v}_max6"]]
+
+        def mean_rho(name, method, ref=ref, runs=runs):
+            return statistics.fmean(_rho(runs, name, method, s, ref) for s in SHIFT)
+
+        shift_text = "-"
+        if max6:
+            best6 = max(max6, key=lambda n: mean_rho(n, "stale"))
+            shift_text = f"{_fmt(mean_rho(best6, 'stale'))} / {_fmt(mean_rho(base, 'gru_kalman'))}"
+        minutes, _ = _cost(best, policies(task)[best][0])
+        lines.append(
+            f"| {task} | {_fmt(_rho(runs, base, 'gru_kalman', 'fixed:6', ref))} / "
+            f"{_fmt(_rho(runs, base, 'gru_kalman', 'fixed:12', ref))} | "
+            f"{_fmt(_rho(runs, best, 'stale', 'fixed:6', ref))} / "
+            f"{_fmt(_rho(runs, best, 'stale', 'fixed:12', ref))} ({label}) | {shift_text} | "
+            f"{_fmt(_mean(ref[('undelayed', 'none')]))} / "
+            f"{_fmt(_mean(runs[best].get(('undelayed', 'none'))))} | "
+            f"{_world_model_cost(task):.1f} / {minutes:.1f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def summary() -> str:
     parts = [
         "# Delay-aware retraining vs the plug-in filter",
         "",
         "Written by `python benchmarks/retrained.py --summary` from `results/retrained/<task>/`.",
         "",
+        headline(),
     ]
     for task in TASKS:
         parts.append(task_table(task))
