@@ -302,6 +302,14 @@ def test_recurrent_qmix_acts_as_it_learns(tmp_path):
     net = policy[0].module
     q, _ = net.unroll(td["adversary", "observation"], td["is_init"])
     torch.testing.assert_close(q, td["adversary", "action_value"])
+    # each step's Q values come from the carried state (a reference GRU step from it), and that
+    # state matters: the same observations from a zero state give other values
+    obs = td["adversary", "observation"]
+    with torch.no_grad():
+        ref = net._cell(obs[:, 1:6], td[key][:, 1:6])[0]
+        cold = net._cell(obs[:, 1:6], torch.zeros_like(td[key][:, 1:6]))[0]
+    torch.testing.assert_close(ref, td["adversary", "action_value"][:, 1:6])
+    assert not torch.allclose(ref, cold)
     out = run_experiment(
         load_config(
             ExperimentConfig,
