@@ -47,7 +47,7 @@ import torch
 
 from torchrl_delay.config import load_config
 from torchrl_delay.experiments import ExperimentConfig, run_experiment
-from torchrl_delay.experiments.runner import gap_noise
+from torchrl_delay.experiments.runner import gap_noise, recovery
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path("results/retrained")
@@ -216,10 +216,8 @@ def task_table(task: str) -> str:
         stale = ref.get(("stale", s))
         if stale is None:
             continue
-        noise = gap_noise(undelayed, stale)
-        gap = _mean(undelayed) - _mean(stale)
         vals = [_mean(runs[name].get((m, s))) for _, name, m in columns]
-        rhos = [(v - _mean(stale)) / gap if gap > max(noise, 1e-9) else math.nan for v in vals[1:]]
+        rhos = [_rho(runs, name, m, s, ref) for _, name, m in columns[1:]]
         label = s + (" *" if s in SHIFT else "")
         lines.append("| " + " | ".join([label, *map(_fmt, vals), *map(_fmt, rhos)]) + " |")
     lines += [
@@ -294,13 +292,12 @@ def inference_cost(task: str, steps: int = 100, repeats: int = 5) -> dict[str, f
 
 
 def _rho(runs: dict, name: str, method: str, setting: str, ref: dict) -> float:
+    """ρ of ``name``'s ``method`` at ``setting`` against the delay-free policy's runs ``ref``."""
     undelayed, stale = ref[("undelayed", "none")], ref.get(("stale", setting))
     value = runs.get(name, {}).get((method, setting))
     if stale is None or value is None:
         return math.nan
-    gap = _mean(undelayed) - _mean(stale)
-    noise = gap_noise(undelayed, stale)
-    return (_mean(value) - _mean(stale)) / gap if gap > max(noise, 1e-9) else math.nan
+    return recovery(_mean(value), _mean(stale), _mean(undelayed), gap_noise(undelayed, stale))
 
 
 def headline() -> str:

@@ -438,12 +438,37 @@ class DoubleQMixerLoss(QMixerLoss):
             chosen = _select_action_value(
                 self.action_space, online_action, nxt.get(keys.action_value), keepdim=True
             )
-            nxt.set(keys.local_value, chosen)
-            with self.target_mixer_network_params.to_module(
-                self.mixer_network, preserve_module_state=False
-            ):
-                self.mixer_network(nxt)
-            return nxt.get(keys.global_value)
+            return self._target_mixed(nxt, chosen)
+
+    def _target_mixed(self, nxt: TensorDictBase, chosen: torch.Tensor) -> torch.Tensor:
+        """The target mixer's value of the next steps ``nxt`` given each agent's ``chosen`` value."""
+        nxt.set(self.tensor_keys.local_value, chosen)
+        with self.target_mixer_network_params.to_module(
+            self.mixer_network, preserve_module_state=False
+        ):
+            self.mixer_network(nxt)
+        return nxt.get(self.tensor_keys.global_value)
+
+    def _td_loss(
+        self, tensordict: TensorDictBase, chosen: torch.Tensor, next_value: torch.Tensor
+    ) -> TensorDict:
+        """Mix the agents' ``chosen`` values, bootstrap the value estimator from ``next_value`` and
+        return the (priority-weighted) distance loss; writes the priorities into ``tensordict``."""
+        keys = self.tensor_keys
+        td_copy = tensordict.clone(False)
+        td_copy.set(keys.local_value, chosen)
+        with self.mixer_network_params.to_module(self.mixer_network, preserve_module_state=False):
+            self.mixer_network(td_copy)
+        pred_val = td_copy.get(keys.global_value).squeeze(-1)
+        target = self.value_estimator.value_estimate(td_copy, next_value=next_value).squeeze(-1)
+        with torch.no_grad():
+            priority = (pred_val - target).pow(2).unsqueeze(-1)
+        tensordict.set(keys.priority, priority, inplace=True)
+        loss = distance_loss(pred_val, target, self.loss_function)
+        loss = self._reduce_loss(
+            loss, reduction="mean", weights=self._maybe_get_priority_weight(tensordict)
+        )
+        return TensorDict({"loss": loss}, [])
 
     def forward(self, tensordict: TensorDictBase):
         keys = self.tensor_keys
@@ -458,21 +483,7 @@ class DoubleQMixerLoss(QMixerLoss):
             td_copy.get(keys.action_value),
             keepdim=True,
         )
-        td_copy.set(keys.local_value, pred)
-        with self.mixer_network_params.to_module(self.mixer_network, preserve_module_state=False):
-            self.mixer_network(td_copy)
-        pred_val = td_copy.get(keys.global_value).squeeze(-1)
-        target = self.value_estimator.value_estimate(
-            td_copy, next_value=self._double_q_next_value(tensordict)
-        ).squeeze(-1)
-        with torch.no_grad():
-            priority = (pred_val - target).pow(2).unsqueeze(-1)
-        tensordict.set(keys.priority, priority, inplace=True)
-        loss = distance_loss(pred_val, target, self.loss_function)
-        loss = self._reduce_loss(
-            loss, reduction="mean", weights=self._maybe_get_priority_weight(tensordict)
-        )
-        return TensorDict({"loss": loss}, [])
+        return self._td_loss(tensordict, pred, self._double_q_next_value(tensordict))
 
 
 class RecurrentQMixerLoss(DoubleQMixerLoss):
@@ -507,25 +518,11 @@ class RecurrentQMixerLoss(DoubleQMixerLoss):
             source = q_next_online if self.double_q else q_next_target
             next_action = source.argmax(-1, keepdim=True)
             next_chosen = q_next_target.gather(-1, next_action)
-            nxt = tensordict.get("next").clone(False)
-            nxt.set(keys.local_value, next_chosen)
-            with self.target_mixer_network_params.to_module(
-                self.mixer_network, preserve_module_state=False
-            ):
-                self.mixer_network(nxt)
-            next_value = nxt.get(keys.global_value)
-        action = tensordict.get(keys.action)
-        if self.action_space == "one_hot":
-            action = action.argmax(-1)
-        chosen = q.gather(-1, action.unsqueeze(-1))
-        td_copy = tensordict.clone(False)
-        td_copy.set(keys.local_value, chosen)
-        with self.mixer_network_params.to_module(self.mixer_network, preserve_module_state=False):
-            self.mixer_network(td_copy)
-        pred_val = td_copy.get(keys.global_value).squeeze(-1)
-        target = self.value_estimator.value_estimate(td_copy, next_value=next_value).squeeze(-1)
-        loss = distance_loss(pred_val, target.detach(), self.loss_function)
-        return TensorDict({"loss": loss.mean()}, [])
+            next_value = self._target_mixed(tensordict.get("next").clone(False), next_chosen)
+        chosen = _select_action_value(
+            self.action_space, tensordict.get(keys.action), q, keepdim=True
+        )
+        return self._td_loss(tensordict, chosen, next_value)
 
 
 def make_loss_module(config: QMIXConfig | dict, env: EnvBase) -> QMixerLoss:
