@@ -32,9 +32,11 @@ Notes:
 * mpe2 >= 1.2 ships ``simple_spread_v4``/``simple_tag_v4`` only. They differ from v3 only when
   ``terminate_on_success=True`` (v4 reports success on the last cycle as termination); with the default
   ``False`` they are the v3 tasks, so the ``*_v3`` names use the v3 module if present, else v4.
-* ``simple_tag``: the predators (group ``"adversary"``) are the learners; the prey acts by the scripted
-  :func:`~torchrl_delay.envs.batched.flee_action` inside the env (RDC used a pretrained prey: returns are
-  not comparable with theirs). The prey's observation is reported as ``("agent", "observation")``
+* ``simple_tag``: the predators (group ``"adversary"``) are the learners; the prey acts inside the
+  env, by the scripted :func:`~torchrl_delay.envs.batched.flee_action` (``prey="flee"``, the
+  default) or by EPyMARL's pretrained DDPG prey, the one RDC's Tag numbers are measured against
+  (``prey="pretrained"``, :class:`~torchrl_delay.envs.prey.PretrainedPrey`); returns against the
+  flee rule are not comparable with RDC's. The prey's observation is reported as ``("agent", "observation")``
   (no action, no reward entry).
 * The multi-agent MaMuJoCo tasks use ``agent_obsk=1``. Reacher's agents have different observation
   sizes (7 and 10) and cannot be stacked in one group, so it has one group per agent
@@ -148,8 +150,30 @@ def _mpe_module(name: str):
         return importlib.import_module(f"mpe2.{name}_v4")
 
 
+def _tag_prey(prey: str, kwargs: dict):
+    """The scripted prey policy of ``simple_tag`` (see :mod:`torchrl_delay.envs.prey`)."""
+    from torchrl_delay.envs.batched import flee_action
+    from torchrl_delay.envs.prey import PREYS, PretrainedPrey
+
+    if prey not in PREYS:
+        raise ValueError(f"simple_tag's prey must be one of {list(PREYS)}, got {prey!r}.")
+    num_adversaries = kwargs.get("num_adversaries", 3)
+    num_obstacles = kwargs.get("num_obstacles", 2)
+    if prey == "flee":
+        return functools.partial(
+            flee_action, num_adversaries=num_adversaries, num_obstacles=num_obstacles
+        )
+    shape = (num_adversaries, kwargs.get("num_good", 1), num_obstacles)
+    if shape != (3, 1, 2):
+        raise ValueError(
+            "the pretrained prey plays simple_tag with 3 predators, 1 prey and 2 obstacles, got "
+            f"num_adversaries, num_good, num_obstacles = {shape}: use prey='flee' for other sizes."
+        )
+    return PretrainedPrey()
+
+
 def _make_mpe(name: str, num_envs: int, device, seed: int | None, **kwargs) -> EnvBase:
-    from torchrl_delay.envs.batched import MPEInstance, MultiAgentBatchEnv, flee_action
+    from torchrl_delay.envs.batched import MPEInstance, MultiAgentBatchEnv
 
     kwargs = _episode_length(kwargs, "max_cycles")
     kwargs.setdefault("max_cycles", 25)
@@ -158,11 +182,7 @@ def _make_mpe(name: str, num_envs: int, device, seed: int | None, **kwargs) -> E
     module = _mpe_module(name)
     scripted, scripted_groups = {}, {}
     if name == "simple_tag":
-        prey = functools.partial(
-            flee_action,
-            num_adversaries=kwargs.get("num_adversaries", 3),
-            num_obstacles=kwargs.get("num_obstacles", 2),
-        )
+        prey = _tag_prey(kwargs.pop("prey", "flee"), kwargs)
         num_good = kwargs.get("num_good", 1)
         scripted = {f"agent_{k}": prey for k in range(num_good)}
         scripted_groups = {"agent": list(scripted)}
@@ -233,7 +253,8 @@ def make_env(
         device: the env's device.
         seed: the seed (``set_seed``); mpe2/MaMuJoCo instances get independent seeds spawned from it.
         **task_kwargs: passed to the scenario (``n_agents`` for balance, ``N`` for spread,
-            ``num_adversaries``/``num_good``/``num_obstacles`` for tag, ``action_smoothing`` for
+            ``num_adversaries``/``num_good``/``num_obstacles`` and ``prey`` (``"flee"`` or
+            ``"pretrained"``, :mod:`torchrl_delay.envs.prey`) for tag, ``action_smoothing`` for
             MaMuJoCo, default 0 for ``mujoco/InvertedPendulum-v5``, ...); ``max_steps`` (alias
             ``max_episode_steps``) sets the episode length for every task.
 
