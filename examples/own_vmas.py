@@ -125,7 +125,15 @@ def train_policy(frames: int, seed: int = 0, num_envs: int = 64) -> TensorDictMo
     loss.make_value_estimator(ValueEstimators.GAE, gamma=0.99, lmbda=0.9)
     optim = torch.optim.Adam(loss.parameters(), 3e-4)
     batch = num_envs * MAX_STEPS
-    for data in Collector(env, actor, frames_per_batch=batch, total_frames=frames):
+    # the actor is feed-forward: no InitTracker or primer to add to the env
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=batch,
+        total_frames=frames,
+        auto_register_policy_transforms=False,
+    )
+    for data in collector:
         for key in ("done", "terminated"):  # the env-level flags, per agent (as the tutorial)
             flag = data["next", key].unsqueeze(-1).expand(data["next", GROUP, "reward"].shape)
             data.set(("next", GROUP, key), flag)

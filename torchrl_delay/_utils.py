@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.utils import NestedKey
+
+if TYPE_CHECKING:  # annotations only: the config reader imports this module, keep it light
+    from tensordict import TensorDictBase
+    from tensordict.utils import NestedKey
 
 
 def env_reset_mask(
@@ -77,3 +80,108 @@ def derive_seed(seed: int, salt: int) -> int:
     z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
     z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
     return (z ^ (z >> 31)) & 0x7FFFFFFFFFFFFFFF
+
+
+def check_bool(value, name: str, owner: str) -> bool:
+    """``value`` as a ``bool``; a ``TypeError`` naming ``owner`` and ``name`` for anything else.
+
+    The one check of every boolean option of the package's constructors (and of the config reader).
+    Only ``True`` / ``False`` (and numpy's ``bool_``) pass.
+
+    *Decision*: truthy objects are refused, not converted with ``bool(value)``, because the usual
+    mistake is a string such as ``"False"`` (from a command line or a hand-written dict), which
+    ``bool`` turns into ``True``: the opposite of what was meant, silently.
+
+    Example:
+        >>> check_bool(False, "joint", "GRUWorldModel")
+        False
+        >>> check_bool("False", "joint", "GRUWorldModel")
+        Traceback (most recent call last):
+        ...
+        TypeError: GRUWorldModel: joint must be True or False, got 'False' (a str); pass the bool itself.
+    """
+    if isinstance(value, bool):
+        return value
+    if type(value).__name__ == "bool_" and type(value).__module__ == "numpy":
+        return bool(value)
+    raise TypeError(
+        f"{owner}: {name} must be True or False, got {value!r} (a {type(value).__name__}); "
+        "pass the bool itself."
+    )
+
+
+#: Seeds are integers in ``[0, SEED_MAX]``: the range numpy's generators accept.
+SEED_MAX = 2**32 - 1
+
+
+def check_seed(value, name: str) -> int:
+    """``value`` as a seed: an integer in ``[0, 2**32 - 1]``; a ``ValueError`` naming ``name`` else.
+
+    *Decision*: the range is numpy's (``np.random.seed`` / ``default_rng`` refuse anything else),
+    because every seed of the package reaches numpy, an env seeded through it or a torch generator;
+    checking it where the seed is given names the field instead of failing deep in numpy.
+
+    Example:
+        >>> check_seed(7, "seed")
+        7
+        >>> check_seed(-1, "seeds[0]")
+        Traceback (most recent call last):
+        ...
+        ValueError: seeds[0] must be an integer seed in [0, 2**32 - 1], got -1.
+    """
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= SEED_MAX:
+        raise ValueError(f"{name} must be an integer seed in [0, 2**32 - 1], got {value!r}.")
+    return int(value)
+
+
+def check_state_values(state: dict, reference: dict | None = None) -> list[str]:
+    """What is wrong with the tensors of a loaded state dict, as one sentence per entry.
+
+    * an entry that is not a tensor;
+    * a floating entry holding NaN or infinity;
+    * with ``reference`` (the state dict of the module it will be loaded into): an entry whose
+      module counterpart is floating but which is not (integer or boolean weights would be cast,
+      almost all of them to 0 or 1), or whose values change when cast to the module's dtype
+      (e.g. float64 weights that float32 cannot hold exactly).
+
+    *Decision*: floating weights of another precision are accepted when the cast to the module's
+    dtype is exact (a float32 model saved after ``.double()``, float16 weights), because then the
+    loaded module computes exactly what was saved; an inexact cast is refused, because it would
+    silently be another model than the one evaluated before saving.
+
+    Example:
+        >>> import torch
+        >>> ref = {"w": torch.zeros(3)}
+        >>> check_state_values({"w": torch.tensor([1.0, float("nan"), 0.0])}, ref)
+        ["'w' holds 1 NaN or infinite value(s) of 3"]
+        >>> check_state_values({"w": torch.tensor([1, 2, 3])}, ref)
+        ["'w' is stored as torch.int64, the module expects floating weights (torch.float32)"]
+        >>> check_state_values({"w": torch.tensor([0.5, 1.0, 2.0], dtype=torch.float64)}, ref)
+        []
+    """
+    problems = []
+    for name, value in state.items():
+        if not isinstance(value, torch.Tensor):
+            problems.append(f"{name!r} is a {type(value).__name__}, not a tensor")
+            continue
+        if value.is_floating_point():
+            bad = int((~torch.isfinite(value)).sum())
+            if bad:
+                problems.append(f"{name!r} holds {bad} NaN or infinite value(s) of {value.numel()}")
+                continue
+        want = None if reference is None else reference.get(name)
+        if not isinstance(want, torch.Tensor) or not want.is_floating_point():
+            continue
+        if not value.is_floating_point():
+            problems.append(
+                f"{name!r} is stored as {value.dtype}, the module expects floating weights "
+                f"({want.dtype})"
+            )
+        elif value.dtype != want.dtype:
+            cast = value.to(want.dtype)
+            if not torch.equal(cast.to(value.dtype), value) or not torch.isfinite(cast).all():
+                problems.append(
+                    f"{name!r} is stored as {value.dtype} and {want.dtype} cannot hold its values "
+                    "exactly"
+                )
+    return problems

@@ -10,7 +10,17 @@ defaults, with ``key=value`` overrides on top, and checks it:
   ``bool``, ``str``, ``Literal``, ``Optional``/``X | None``, ``list``/``tuple`` of those, ``dict``,
   nested config dataclasses); NaN and infinity are rejected for numbers unless the field was
   declared with ``option(..., allow_nonfinite=True)``;
+* a field named ``seed`` or ``seeds`` (or ending in ``_seed`` / ``_seeds``) holds seeds: each an
+  integer in ``[0, 2**32 - 1]``;
 * then the dataclass's own ``__post_init__`` runs (range checks, cross-field rules).
+
+An error names where the bad value came from: the file (or mapping), or the ``KEY=VALUE`` override
+that made a valid file invalid. A file whose keys are all fields of the config of another command
+(:data:`COMMAND_CONFIGS`) is reported as a config of that command, not as unknown keys.
+
+*Decision*: seed fields are recognised by their name, because a seed is an ``int`` like any other
+and every config of the package names its seeds so; the check then holds for every config read
+here (files, mappings, overrides) without each ``__post_init__`` repeating it.
 
 :func:`config_to_dict` / :func:`dump_config` write a config back (the output loads again to an equal
 config), and :func:`add_config_arguments` / :func:`parse_config_args` give any script the same
@@ -59,7 +69,10 @@ from typing import Any, TypeVar
 
 import yaml
 
+from torchrl_delay._utils import check_bool, check_seed
+
 __all__ = [
+    "COMMAND_CONFIGS",
     "MISSING",
     "ConfigError",
     "add_config_arguments",
@@ -190,9 +203,10 @@ class _Check:
                 raise self.fail(key, f"expected a mapping of {tp.__name__} fields, got {value!r}")
             return _build(tp, value, self, prefix=f"{key}.")
         if tp is bool:
-            if not isinstance(value, bool):
-                raise self.fail(key, f"must be true or false, got {value!r}")
-            return value
+            try:
+                return check_bool(value, key, "")
+            except TypeError:
+                raise self.fail(key, f"must be true or false, got {value!r}") from None
         if tp is int:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise self.fail(key, f"must be an integer, got {value!r}")
@@ -257,12 +271,57 @@ def _unknown_key(cls: type, key: str, prefix: str, check: _Check) -> ConfigError
     )
 
 
+#: The config class each command reads (``"module:Class"``, imported only to name the command of a
+#: config file given to another one).
+COMMAND_CONFIGS: tuple[tuple[str, str], ...] = (
+    ("torchrl-delay-experiment", "torchrl_delay.experiments.config:ExperimentConfig"),
+    ("torchrl-delay-train-policy", "torchrl_delay.policies.mappo:MAPPOConfig"),
+    ("torchrl-delay-train-policy", "torchrl_delay.policies.qmix:QMIXConfig"),
+    ("torchrl-delay-train-policy", "torchrl_delay.policies.heuristic:ChaseConfig"),
+    ("torchrl-delay-train-world-model", "torchrl_delay.cli.train_world_model:WorldModelJobConfig"),
+)
+
+
+def _command_configs() -> list[tuple[str, type]]:
+    import importlib
+
+    out = []
+    for command, target in COMMAND_CONFIGS:
+        module, _, name = target.partition(":")
+        try:
+            out.append((command, getattr(importlib.import_module(module), name)))
+        except Exception:  # an optional dependency missing: that command is not named
+            continue
+    return out
+
+
+def _other_command(cls: type, data: Mapping, check: _Check) -> ConfigError | None:
+    """The error for a config of another command's kind: every key of ``data`` is a field of
+    another command's config class (``None`` when none fits)."""
+    keys = {str(k) for k in data}
+    commands = _command_configs()
+    own = [c for c, k in commands if k is cls]
+    for command, other in commands:
+        if other is cls or command in own:
+            continue
+        if keys <= {f.name for f in _fields(other)}:
+            reads = f" (what {own[0]} reads)" if own else ""
+            a = "an" if cls.__name__[:1] in "AEIOU" else "a"
+            return ConfigError(
+                f"{check.source}: this looks like a config of {command} (every key is a field of "
+                f"{other.__name__}), not {a} {cls.__name__}{reads}. Run "
+                f"`{command} --config {check.source}`, or pass {a} {cls.__name__} file."
+            )
+    return None
+
+
 def _build(cls: type[C], data: Mapping, check: _Check, prefix: str = "") -> C:
     fields = {f.name: f for f in _fields(cls)}
     hints = _hints(cls)
     for key in data:
         if key not in fields:
-            raise _unknown_key(cls, str(key), prefix, check)
+            other = _other_command(cls, data, check) if not prefix else None
+            raise other or _unknown_key(cls, str(key), prefix, check)
     kwargs = {}
     for name, f in fields.items():
         key = prefix + name
@@ -278,6 +337,8 @@ def _build(cls: type[C], data: Mapping, check: _Check, prefix: str = "") -> C:
         if _is_config(tp) and isinstance(value, Mapping) and _has_default(f):
             value = _merge(config_to_dict(_default(f)), value)  # a partial mapping sets some fields
         kwargs[name] = check.value(value, tp, key, f.metadata.get("allow_nonfinite", False))
+        if _is_seed_field(name):
+            _check_seeds(kwargs[name], key, check)
     try:
         return cls(**kwargs)
     except ConfigError:
@@ -285,6 +346,24 @@ def _build(cls: type[C], data: Mapping, check: _Check, prefix: str = "") -> C:
     except ValueError as e:
         where = f" ({prefix.rstrip('.')})" if prefix else ""
         raise ConfigError(f"{check.source}{where}: {e}") from None
+
+
+def _is_seed_field(name: str) -> bool:
+    return name in ("seed", "seeds") or name.endswith(("_seed", "_seeds"))
+
+
+def _check_seeds(value: Any, key: str, check: _Check) -> None:
+    """Every integer of a seed field in ``[0, 2**32 - 1]`` (``None`` and other types pass)."""
+    values = value if isinstance(value, (list, tuple)) else [value]
+    for i, v in enumerate(values):
+        if isinstance(v, int) and not isinstance(v, bool):
+            name = f"{key}[{i}]" if isinstance(value, (list, tuple)) else key
+            try:
+                check_seed(v, name)
+            except ValueError:
+                raise check.fail(
+                    name, f"must be an integer seed in [0, 2**32 - 1] (numpy's range), got {v!r}"
+                ) from None
 
 
 def _merge(base: Mapping, top: Mapping) -> dict:
@@ -414,7 +493,29 @@ def load_config(
                 f"got {type(data).__name__}"
             )
     _fields(cls)  # every field has help
-    return _build(cls, _apply_overrides(cls, dict(data), overrides), _Check(label))
+    try:
+        return _build(cls, _apply_overrides(cls, dict(data), overrides), _Check(label))
+    except ConfigError:
+        if overrides:
+            _blame_override(cls, dict(data), overrides, label)
+        raise
+
+
+def _blame_override(cls: type, data: dict, overrides: list[str], label: str) -> None:
+    """Raise the error of the first override that makes a valid ``data`` invalid (named as the
+    override, not as the file); return if ``data`` alone is already invalid."""
+    try:
+        _build(cls, data, _Check(label))
+    except ConfigError:
+        return  # the file (or mapping) itself is invalid: its error stands
+    for i, text in enumerate(overrides):
+        try:
+            _build(cls, _apply_overrides(cls, data, overrides[: i + 1]), _Check(label))
+        except ConfigError:
+            source = f"override '{text}'" + (
+                f" (on top of {label})" if label != "<defaults>" else ""
+            )
+            _build(cls, _apply_overrides(cls, data, overrides[: i + 1]), _Check(source))
 
 
 def config_to_dict(cfg: Any) -> dict[str, Any]:

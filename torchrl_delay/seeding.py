@@ -17,6 +17,18 @@ draw unrelated streams, and the base env is seeded exactly as torchrl does it.
 import, because a library must not change how torchrl behaves for the rest of the process; the price
 is one name to use instead of ``TransformedEnv`` when the env should seed its transforms.
 
+A random transform that was never seeded (no ``seed=``, no :meth:`SeededTransform.set_seed`) and
+sits in a plain ``TransformedEnv`` (one whose ``set_seed`` cannot reach it) warns at its first reset,
+once, naming the three ways to seed it: ``env.set_seed(s)`` there would seed the base env only and
+two seeds would give the same delays. In a ``SerialEnv`` / ``ParallelEnv`` each worker's transform
+warns (a worker's warning goes to its own stderr).
+
+*Decision*: a warning, not a seed taken from the base env, because torchrl 0.15 calls no transform
+at ``set_seed`` (``TransformedEnv.set_seed`` forwards to the base env, ``_set_seed`` is unused) and
+the base env keeps no record of its seed, so the transform cannot see that it was seeded; swapping
+the class of the user's env or patching its methods would be the kind of hidden change to torchrl's
+behaviour this module avoids.
+
 Example:
     >>> from torchrl.envs.libs.vmas import VmasEnv
     >>> from torchrl_delay.channel import DelayChannel, UniformDelay
@@ -36,9 +48,11 @@ Example:
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from torchrl.envs import EnvBase
-from torchrl.envs.transforms import Transform, TransformedEnv
+from torchrl.envs.transforms import Compose, Transform, TransformedEnv
 
 from torchrl_delay._utils import derive_seed, iter_transforms
 
@@ -61,6 +75,35 @@ class SeededTransform(Transform):
         # even when no seed is ever given.
         self._seed = int(torch.randint(0, 2**62, (), generator=None)) if seed is None else int(seed)
         self.seed_version = 0
+        self._seeded = seed is not None  # given a seed (seed= or set_seed), not the default one
+        self._unseeded_warned = False
+
+    def draws_random(self) -> bool:
+        """Whether the transform draws random numbers at all (subclasses with deterministic
+        settings, e.g. a fixed delay, return ``False``); only then does an unseeded one warn."""
+        return True
+
+    def _reset_env_preprocess(self, tensordict):
+        if not self._seeded and not self._unseeded_warned:
+            self._warn_unseeded()
+        return super()._reset_env_preprocess(tensordict)
+
+    def _warn_unseeded(self) -> None:
+        """Warn (once) when ``env.set_seed`` cannot reach this never-seeded random transform."""
+        env = _container_env(self)
+        if env is None or isinstance(env, SeededTransformedEnv) or not self.draws_random():
+            return
+        self._unseeded_warned = True
+        warnings.warn(
+            f"{type(self).__name__} was never seeded and sits in a {type(env).__name__}, whose "
+            "set_seed seeds the base env only (torchrl has no transform seeding hook): env.set_seed "
+            "does not change its random draws (its seed comes from torch's global RNG at "
+            f"construction). Pass seed= to {type(self).__name__}, build the env as "
+            "torchrl_delay.SeededTransformedEnv(base, transforms) (its set_seed seeds them), or "
+            "call torchrl_delay.seed_transforms(env, seed).",
+            UserWarning,
+            stacklevel=2,
+        )
 
     @property
     def seed(self) -> int:
@@ -70,7 +113,17 @@ class SeededTransform(Transform):
     def set_seed(self, seed: int) -> None:
         """Restart the transform's random streams from ``seed`` (at its next reset or step)."""
         self._seed = int(seed)
+        self._seeded = True
         self.seed_version += 1
+
+
+def _container_env(transform: Transform) -> EnvBase | None:
+    """The env holding ``transform`` (through its ``Compose`` containers), ``None`` outside one."""
+    node = transform
+    while node is not None and not isinstance(node, EnvBase):
+        ref = node.__dict__.get("_container")
+        node = ref() if ref is not None else None
+    return node
 
 
 def seed_transforms(env: EnvBase, seed: int) -> int:
@@ -92,7 +145,16 @@ class SeededTransformedEnv(TransformedEnv):
     ``set_seed(seed)`` seeds the base env as torchrl does, then calls :func:`seed_transforms`. Use it
     where an env of this package's transforms is built (it is what
     :func:`~torchrl_delay.envs.make_env`-based pipelines and the experiment runner use).
+
+    The transform may also be a list or tuple of transforms: they become one ``Compose``.
     """
+
+    def __init__(self, *args, **kwargs) -> None:
+        if len(args) > 1 and isinstance(args[1], (list, tuple)):
+            args = (args[0], Compose(*args[1]), *args[2:])
+        if isinstance(kwargs.get("transform"), (list, tuple)):
+            kwargs["transform"] = Compose(*kwargs["transform"])
+        super().__init__(*args, **kwargs)
 
     def set_seed(self, seed: int | None = None, static_seed: bool = False) -> int | None:
         out = super().set_seed(seed, static_seed=static_seed)

@@ -52,14 +52,22 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Composite, Unbounded
+from torchrl.envs import EnvBase
+from torchrl.envs.transforms import Compose
 
-from torchrl_delay._utils import env_reset_mask, key_tuple
-from torchrl_delay.channel.models import DelayModel, FixedDelay, LossModel, NoLoss
+from torchrl_delay._utils import check_bool, env_reset_mask, iter_transforms, key_tuple, parent_env
+from torchrl_delay.channel.models import (
+    DelayModel,
+    FixedDelay,
+    LossModel,
+    NoLoss,
+    check_stream_shape,
+)
 from torchrl_delay.channel.random import StreamRandom, seeded_streams
 from torchrl_delay.channel.ring import PacketRing
 from torchrl_delay.seeding import SeededTransform
 
-__all__ = ["ActionDelay"]
+__all__ = ["ActionDelay", "ActionKeyError"]
 
 
 class _CommandState:
@@ -85,11 +93,50 @@ class _CommandState:
         self.lost = 0
 
 
+class ActionKeyError(KeyError):
+    """An action key the env does not have (a ``KeyError`` whose message reads as written)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+class _Holder:
+    """A stand-in env holding one transform, so :func:`iter_transforms` walks a ``Compose``."""
+
+    def __init__(self, transform) -> None:
+        self.transform = transform
+
+
+def _action_keys(action_keys) -> list[NestedKey]:
+    """The action keys as a list of torchrl nested keys (a str or a tuple of str each)."""
+    keys = [action_keys] if isinstance(action_keys, (str, tuple)) else action_keys
+    try:
+        keys = list(keys)
+    except TypeError:
+        keys = [keys]
+    if not keys:
+        raise ValueError("ActionDelay needs at least one action key.")
+    for k in keys:
+        ok = isinstance(k, str) or (
+            isinstance(k, tuple) and k and all(isinstance(part, str) for part in k)
+        )
+        if not ok:
+            fix = f" (a nested key is a tuple: {tuple(k)!r})" if isinstance(k, list) else ""
+            raise TypeError(
+                f"ActionDelay: an action key is a str or a tuple of str (torchrl's NestedKey), got "
+                f"{k!r}{fix}; several keys go in a list: ActionDelay([key, ...])."
+            )
+    if len({key_tuple(k) for k in keys}) != len(keys):
+        raise ValueError(f"ActionDelay: the action keys {keys} name one action twice.")
+    return keys
+
+
 class ActionDelay(SeededTransform):
     """Delay (and lose) each agent's commanded action before the env executes it.
 
     Args:
-        action_keys: the action entries to delay (``"action"``, ``("agents", "action")``, or a list).
+        action_keys: the action entries to delay (``"action"``, ``("agents", "action")``, or a list
+            of such keys). A nested key is a tuple: a list is always a list of keys.
         delay: a :class:`~torchrl_delay.channel.models.DelayModel` (default ``FixedDelay(0)``);
             per-stream parameters broadcast to ``[A, 1]`` (one per agent).
         loss: a :class:`~torchrl_delay.channel.models.LossModel` (default none).
@@ -101,6 +148,15 @@ class ActionDelay(SeededTransform):
         initial_action: what the env executes before the first command of an episode arrives (a
             number or a tensor broadcasting to one agent's action; default zeros).
         seed: seed of the delay/loss streams.
+
+    The action keys, the parameter shapes (against the env's agents) and the other
+    ``ActionDelay`` s of the env are checked when the transform is put in an env.
+
+    *Decision*: two ``ActionDelay`` s on one action are refused (when the second is attached),
+    not composed, because the executed command would then be late by the sum of both delays while
+    ``executed_action``, ``action_age`` and the ``command`` a look-ahead filter rolls with are each
+    written by one of them; one transform with the total delay as its model is exact and says what
+    the env does.
 
     See the module docstring for the semantics and outputs.
     """
@@ -118,27 +174,22 @@ class ActionDelay(SeededTransform):
         initial_action: float | torch.Tensor | None = None,
         seed: int | None = None,
     ) -> None:
-        keys = [action_keys] if isinstance(action_keys, (str, tuple)) else list(action_keys)
-        if not keys:
-            raise ValueError("ActionDelay needs at least one action key.")
+        keys = _action_keys(action_keys)
         super().__init__(in_keys_inv=keys, out_keys_inv=keys, seed=seed)
         self.action_keys = [key_tuple(k) for k in keys]
+        # a list of plain strings may be a nested key written as a list: named if the env lacks them
+        self._given_as_list = isinstance(action_keys, list) and all(
+            isinstance(k, str) for k in action_keys
+        )
         self.delay = FixedDelay(0) if delay is None else delay
         self.loss = NoLoss() if loss is None else loss
         if not isinstance(self.delay, DelayModel):
             raise TypeError(f"ActionDelay: delay must be a DelayModel, got {self.delay!r}.")
         if not isinstance(self.loss, LossModel):
             raise TypeError(f"ActionDelay: loss must be a LossModel, got {self.loss!r}.")
-        if not isinstance(fifo, bool):
-            raise TypeError(f"ActionDelay: fifo must be True or False, got {fifo!r}.")
-        self.fifo = fifo
-        for model in (self.delay, self.loss):
-            shape = tuple(model.param_shape())
-            if len(shape) > 2 or (len(shape) == 2 and shape[1] != 1):
-                raise ValueError(
-                    f"ActionDelay: {model!r} has per-stream parameters of shape {shape}; command "
-                    "streams are [A, 1] (one per agent): give one value or a column [A, 1]."
-                )
+        self.fifo = check_bool(fifo, "fifo", "ActionDelay")
+        for model in (self.delay, self.loss):  # the agent count is checked when attached
+            self._check_streams(model, None)
         lo, hi = self.delay.support_bounds()
         if max_delay is None:
             if hi is None:
@@ -169,6 +220,98 @@ class ActionDelay(SeededTransform):
                 raise ValueError("ActionDelay: initial_action must be finite.")
         self.initial_action = initial_action
         self._state: dict[tuple[str, ...], _CommandState] = {}
+
+    # ------------------------------------------------------------------ checks
+    @staticmethod
+    def _check_streams(model, n_agents: int | None) -> None:
+        """Per-stream parameters must fit the command streams ``[A, 1]`` (one per agent); with
+        ``n_agents`` unknown (before the transform is attached) only their rank is checked."""
+        if n_agents is not None:
+            check_stream_shape(
+                model,
+                (n_agents, 1),
+                "ActionDelay",
+                "the command streams [A, 1]",
+                f"one value, or one per agent as a column [A, 1] = [{n_agents}, 1] (e.g. "
+                f"FixedDelay([[1], [2], ...]))",
+                f"{n_agents} agents, one command each",
+            )
+            return
+        shape = tuple(model.param_shape())
+        if shape not in ((), (1,)) and not (len(shape) == 2 and shape[1] == 1):
+            per_block = (
+                " (a 1-D [K] is per block; a command is one block)" if len(shape) == 1 else ""
+            )
+            raise ValueError(
+                f"ActionDelay: {model!r} has per-stream parameters of shape {list(shape)}; command "
+                f"streams are [A, 1] (one per agent, one command each){per_block}: give one value "
+                "or a column [A, 1], e.g. FixedDelay([[1], [5]]) for two agents."
+            )
+
+    def draws_random(self) -> bool:
+        """Whether commands draw random numbers (a delay other than a fixed one, or a loss)."""
+        return not isinstance(self.delay, FixedDelay) or not isinstance(self.loss, NoLoss)
+
+    def set_container(self, container) -> None:
+        super().set_container(container)
+        # Fail when the transform is put in an env, not at the first reset.
+        if parent_env(self) is not None:
+            self._check_env(self.parent.full_action_spec)
+
+    def _check_env(self, action_spec: Composite | None) -> None:
+        """Every action key is a leaf action of the env, with per-agent parameters that fit and
+        no other ActionDelay on it."""
+        actions = [] if action_spec is None else list(action_spec.keys(True, True))
+        leaves = {key_tuple(k) for k in actions}
+        for key in self.action_keys:
+            if key in leaves:
+                continue
+            hint = ""
+            joined = tuple(k[0] for k in self.action_keys)
+            if self._given_as_list and len(joined) > 1 and joined in leaves:
+                hint = (
+                    f" The keys were given as the list {list(joined)}, which is read as "
+                    f"{len(joined)} separate root keys; a nested key is a tuple: pass "
+                    f"ActionDelay({joined!r}, ...)."
+                )
+            elif action_spec is not None and key in action_spec.keys(True):
+                hint = f" {key!r} is a group of entries, not an action: name a leaf under it."
+            raise ActionKeyError(
+                f"ActionDelay: the env has no action {key!r}; its actions are {actions}.{hint}"
+            )
+        for key in self.action_keys:
+            _, agents, _ = self._shapes(action_spec, key)
+            for model in (self.delay, self.loss):
+                self._check_streams(model, math.prod(agents) if agents else 1)
+        for other in self._others():
+            shared = [k for k in self.action_keys if k in other.action_keys]
+            if shared:
+                raise ValueError(
+                    f"ActionDelay: the action {shared[0]!r} is already delayed by {other!r} in "
+                    "this env. Two command channels on one action would execute each command "
+                    "after both delays while executed_action and action_age report one of them: "
+                    "use one ActionDelay per action, with the total delay as its model "
+                    "(FixedDelay(5) for 2 + 3 steps; for random delays the distribution of the "
+                    "sum, e.g. an EmpiricalDelay of the convolved histograms)."
+                )
+
+    def _others(self) -> list[ActionDelay]:
+        """The other ActionDelays of the env this one is in (its Compose siblings, the env's
+        transforms and those of the env's base envs)."""
+        found, node = [], self
+        while node is not None and not isinstance(node, EnvBase):
+            ref = node.__dict__.get("_container")
+            node = ref() if ref is not None else None
+            if isinstance(node, Compose):
+                found.extend(iter_transforms(_Holder(node)))
+        if node is not None:
+            found.extend(iter_transforms(node))
+        out, seen = [], {id(self)}
+        for t in found:
+            if isinstance(t, ActionDelay) and id(t) not in seen:
+                seen.add(id(t))
+                out.append(t)
+        return out
 
     # ------------------------------------------------------------------ helpers
     def _names(self, key: tuple[str, ...]) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -201,12 +344,8 @@ class ActionDelay(SeededTransform):
     # ------------------------------------------------------------------ specs
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         action_spec = self.parent.full_action_spec if self.parent is not None else None
+        self._check_env(action_spec)
         for key in self.action_keys:
-            if action_spec is None or key not in action_spec.keys(True):
-                raise KeyError(
-                    f"ActionDelay: the env has no action {key!r}; its actions are "
-                    f"{[] if action_spec is None else list(action_spec.keys(True, True))}."
-                )
             spec = action_spec[key]
             executed, age = self._names(key)
             observation_spec[executed] = spec.clone()

@@ -63,6 +63,7 @@ __all__ = [
     "StreamProcess",
     "TruncatedNormalDelay",
     "UniformDelay",
+    "check_stream_shape",
 ]
 
 TensorLike = float | int | Sequence | torch.Tensor
@@ -111,6 +112,72 @@ def _steps(owner: str, name: str, value: TensorLike) -> torch.Tensor:
 
 def _shape_of(*tensors: torch.Tensor) -> tuple[int, ...]:
     return tuple(torch.broadcast_shapes(*(t.shape for t in tensors)))
+
+
+def _joint_shape(owner: str, **shapes: tuple[int, ...]) -> tuple[int, ...]:
+    """The broadcast shape of a model's per-stream parameters; a ``ValueError`` naming each
+    parameter's shape when they do not broadcast together."""
+    try:
+        return tuple(torch.broadcast_shapes(*shapes.values()))
+    except RuntimeError:
+        given = ", ".join(f"{name} of shape {list(shape)}" for name, shape in shapes.items())
+        raise ValueError(
+            f"{owner}: the per-stream parameters do not broadcast together ({given}); give each "
+            "one value, or tensors of one shape ([K] per block or [A, K] per (receiver, block))."
+        ) from None
+
+
+def check_stream_shape(
+    model: StreamProcess,
+    streams: tuple[int, ...],
+    owner: str,
+    where: str,
+    forms: str,
+    detail: str = "",
+) -> None:
+    """Refuse a model whose per-stream parameters do not fit the ``streams`` shape.
+
+    The one check of every delay and loss model's parameter shape against the streams it will
+    sample (the channel's ``[A, K]`` per group, the command channel's ``[A, 1]``), run when the
+    transform is built or attached, so that a wrong shape fails there with the expected shape named,
+    not later inside the packet ring.
+
+    Args:
+        model: the delay or loss model.
+        streams: the stream shape its parameters must broadcast to, exactly.
+        owner: the transform, for the message.
+        where: what the streams are (``"group 'agents''s streams [A, K]"``).
+        forms: the shapes that fit, in words (``"one value, [K] = [2] or [A, K] = [3, 2]"``).
+        detail: what the stream dims count, in words (``"3 receivers, 2 blocks"``).
+
+    Example:
+        >>> check_stream_shape(FixedDelay([1, 5]), (3, 2), "DelayChannel", "[A, K]", "[K] = [2]")
+        >>> check_stream_shape(FixedDelay([1, 3, 5]), (3, 2), "DelayChannel", "[A, K]", "[K] = [2]")
+        Traceback (most recent call last):
+        ...
+        ValueError: DelayChannel: the delay model FixedDelay([1, 3, 5]) has per-stream parameters of shape [3], which do not fit [A, K] = [3, 2]: give [K] = [2].
+    """
+    try:
+        shape = tuple(model.param_shape())
+    except (RuntimeError, ValueError):
+        shape = None
+    try:
+        fits = shape is not None and tuple(torch.broadcast_shapes(shape, streams)) == tuple(streams)
+    except RuntimeError:
+        fits = False
+    if not fits:
+        got = "that do not broadcast together" if shape is None else f"of shape {list(shape)}"
+        kind = (
+            "delay "
+            if isinstance(model, DelayModel)
+            else "loss "
+            if isinstance(model, LossModel)
+            else ""
+        )
+        raise ValueError(
+            f"{owner}: the {kind}model {model!r} has per-stream parameters {got}, which do not fit "
+            f"{where} = {list(streams)}{f' ({detail})' if detail else ''}: give {forms}."
+        )
 
 
 class StreamProcess:
@@ -251,6 +318,7 @@ class UniformDelay(DelayModel):
         super().__init__()
         self.low = _steps(type(self).__name__, "low", low)
         self.high = _steps(type(self).__name__, "high", high)
+        _joint_shape(type(self).__name__, low=self.low.shape, high=self.high.shape)
         if (self.high < self.low).any():
             raise ValueError(
                 f"{type(self).__name__} needs low <= high, got low={self.low.tolist()}, "
@@ -280,6 +348,7 @@ class PoissonDelay(DelayModel):
         super().__init__()
         self.rate = _real("PoissonDelay", "rate", rate)
         self.shift = _steps("PoissonDelay", "shift", shift)
+        _joint_shape("PoissonDelay", rate=self.rate.shape, shift=self.shift.shape)
         if (self.rate <= 0).any():
             raise ValueError(f"PoissonDelay needs rate > 0, got rate={self.rate.tolist()}.")
 
@@ -307,6 +376,7 @@ class BinomialDelay(DelayModel):
         self.n = _steps("BinomialDelay", "n", n)
         self.p = _probability("BinomialDelay", "p", p)
         self.shift = _steps("BinomialDelay", "shift", shift)
+        _joint_shape("BinomialDelay", n=self.n.shape, p=self.p.shape, shift=self.shift.shape)
 
     def param_shape(self):
         return _shape_of(self.n, self.p, self.shift)
@@ -345,6 +415,7 @@ class TruncatedNormalDelay(DelayModel):
         super().__init__()
         self.mean = _real("TruncatedNormalDelay", "mean", mean)
         self.std = _real("TruncatedNormalDelay", "std", std)
+        _joint_shape("TruncatedNormalDelay", mean=self.mean.shape, std=self.std.shape)
         low_t = _steps("TruncatedNormalDelay", "low", low)
         high_t = None if high is None else _steps("TruncatedNormalDelay", "high", high)
         if low_t.ndim or (high_t is not None and high_t.ndim):
@@ -462,6 +533,7 @@ class HoldDelay(DelayModel):
             raise TypeError(f"HoldDelay wraps a DelayModel, got {base!r}.")
         self.base = base
         self.p = _probability("HoldDelay", "p", p).float()
+        _joint_shape("HoldDelay", base=tuple(base.param_shape()), p=tuple(self.p.shape))
         self.receiver_side = base.receiver_side
         self.stationary = base.stationary
 
@@ -537,6 +609,9 @@ class ScheduledDelay(DelayModel):
             )
         self.starts = torch.tensor([s for s, _ in segments], dtype=torch.long)
         self.models = [m for _, m in segments]
+        _joint_shape(
+            "ScheduledDelay", **{f"segment {s}": tuple(m.param_shape()) for s, m in segments}
+        )
 
     def param_shape(self):
         return tuple(torch.broadcast_shapes(*(m.param_shape() for m in self.models)))

@@ -88,12 +88,19 @@ from torchrl.envs.transforms import CatTensors
 from torchrl.envs.utils import _sort_keys  # the order CatTensors sorts its keys in
 
 from torchrl_delay._utils import (
+    check_bool,
     env_reset_mask,
     iter_transforms,
     key_tuple,
     parent_env,
 )
-from torchrl_delay.channel.models import DelayModel, FixedDelay, LossModel, NoLoss
+from torchrl_delay.channel.models import (
+    DelayModel,
+    FixedDelay,
+    LossModel,
+    NoLoss,
+    check_stream_shape,
+)
 from torchrl_delay.channel.random import StreamRandom, seeded_streams
 from torchrl_delay.channel.ring import PacketRing
 from torchrl_delay.layouts.base import GroupLayout, LayoutError, ObservationLayout
@@ -194,11 +201,8 @@ class DelayChannel(SeededTransform):
         super().__init__(in_keys=in_keys, out_keys=in_keys, seed=seed)
         self.layout = layout
         self.keys = keys or ChannelKeys()
-        for name, flag in (("fifo", fifo), ("emit_packets", emit_packets)):
-            if not isinstance(flag, bool):
-                raise TypeError(f"DelayChannel: {name} must be True or False, got {flag!r}.")
-        self.fifo = fifo
-        self.emit_packets = emit_packets
+        self.fifo = check_bool(fifo, "fifo", "DelayChannel")
+        self.emit_packets = check_bool(emit_packets, "emit_packets", "DelayChannel")
         delay = FixedDelay(0) if delay is None else delay
         loss = NoLoss() if loss is None else loss
         self._delay = {g.group: self._per_group(delay, g.group, "delay") for g in groups}
@@ -213,8 +217,8 @@ class DelayChannel(SeededTransform):
                     f"loss for group {g.group!r} must be a LossModel, got {self._loss[g.group]!r}."
                 )
         for g in groups:
-            self._check_param_shape(g, self._delay[g.group], "delay")
-            self._check_param_shape(g, self._loss[g.group], "loss")
+            self._check_param_shape(g, self._delay[g.group])
+            self._check_param_shape(g, self._loss[g.group])
         self.max_delay = self._resolve_max_delay(max_delay)
         self._period = {}
         for g in groups:
@@ -234,21 +238,17 @@ class DelayChannel(SeededTransform):
         return value
 
     @staticmethod
-    def _check_param_shape(g: GroupLayout, model, what: str) -> None:
+    def _check_param_shape(g: GroupLayout, model) -> None:
         """Per-stream parameters must broadcast to the group's ``[A, K]`` (receiver, block) streams."""
-        shape = tuple(model.param_shape())
-        streams = (1 if g.n_agents is None else g.n_agents, g.n_blocks)
-        try:
-            fits = tuple(torch.broadcast_shapes(shape, streams)) == streams
-        except RuntimeError:
-            fits = False
-        if not fits:
-            raise ValueError(
-                f"DelayChannel: the {what} model {model!r} has per-stream parameters of shape "
-                f"{shape}, which do not fit group {g.group!r}'s streams [A, K] = {list(streams)} "
-                f"(blocks {[b.name for b in g.blocks]}): give one value, one per block [K] = "
-                f"[{g.n_blocks}], or one per (receiver, block) [A, K]."
-            )
+        a, k = (1 if g.n_agents is None else g.n_agents), g.n_blocks
+        check_stream_shape(
+            model,
+            (a, k),
+            "DelayChannel",
+            f"group {g.group!r}'s streams [A, K]",
+            f"one value, one per block [K] = [{k}], or one per (receiver, block) [A, K] = [{a}, {k}]",
+            f"{a} receivers, {k} blocks {[b.name for b in g.blocks]}",
+        )
 
     @staticmethod
     def _check_period(g: GroupLayout, p) -> torch.Tensor:
@@ -300,6 +300,16 @@ class DelayChannel(SeededTransform):
         if not 0 <= max_delay <= 254:
             raise ValueError(f"max_delay must be in [0, 254] control steps, got {max_delay}.")
         return int(max_delay)
+
+    def draws_random(self) -> bool:
+        """Whether the channel draws random numbers: a delay model other than a fixed delay, a loss
+        model or a multi-rate block (whose phase is random)."""
+        return any(
+            not isinstance(self._delay[g], FixedDelay)
+            or not isinstance(self._loss[g], NoLoss)
+            or bool((self._period[g] > 1).any())
+            for g in self._delay
+        )
 
     @property
     def n_slots(self) -> int:

@@ -27,20 +27,8 @@ import math
 import time
 from pathlib import Path
 
-import torch
-from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-from torchrl_delay.envs import make_env
-from torchrl_delay.envs.evaluate import first_episode_mask, returns_from_rollout
-from torchrl_delay.layouts import get_layout
-from torchrl_delay.policies import (
-    NoOpAction,
-    VmasHeuristicPolicy,
-    ZeroAction,
-    evaluate_policy,
-    load_policy,
-    read_meta,
-)
+# torch, torchrl and the modules that import them are imported in the functions that use them, so
+# that --help and usage errors answer without them (seconds of import time).
 
 __all__ = ["evaluate", "evaluate_dir", "main", "task_outcome", "to_markdown"]
 
@@ -72,6 +60,10 @@ def task_outcome(task: str, td) -> str:
       penalty: the scenario ends an episode at the goal or at a contact; the time limit is
       ``truncated``, see :func:`~torchrl_delay.envs.make_env`).
     """
+    import torch
+
+    from torchrl_delay.envs.evaluate import first_episode_mask
+
     first = first_episode_mask(td)
     if task.startswith(("mamujoco/Walker2d", "mujoco/InvertedPendulum")):
         terminated = (td["next", "terminated"].reshape(*td.shape, -1).any(-1) & first).any(-1)
@@ -95,6 +87,13 @@ def task_outcome(task: str, td) -> str:
 def evaluate_with_outcome(policy, task: str, episodes: int, seed: int, env_kwargs: dict):
     """:func:`~torchrl_delay.policies.evaluate_policy`'s returns (same seeding, same numbers) and
     :func:`task_outcome`."""
+    import torch
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from torchrl_delay.envs import make_env
+    from torchrl_delay.envs.evaluate import returns_from_rollout
+    from torchrl_delay.layouts import get_layout
+
     max_steps = int(env_kwargs.get("max_steps", 100))
     with torch.random.fork_rng(devices=[]), set_exploration_type(ExplorationType.DETERMINISTIC):
         torch.manual_seed(seed)
@@ -104,7 +103,7 @@ def evaluate_with_outcome(policy, task: str, episodes: int, seed: int, env_kwarg
     return returns_from_rollout(td, get_layout(task)), task_outcome(task, td)
 
 
-def _row(task: str, name: str, rets: torch.Tensor, max_steps: int, extra: str = "") -> dict:
+def _row(task: str, name: str, rets, max_steps: int, extra: str = "") -> dict:
     mean, std = float(rets.mean()), float(rets.std())
     se = std / math.sqrt(rets.numel())
     return {
@@ -121,6 +120,15 @@ def _row(task: str, name: str, rets: torch.Tensor, max_steps: int, extra: str = 
 
 def evaluate_dir(directory, episodes: int, seed: int, tasks=None) -> list[dict]:
     """One row per shipped policy of ``directory`` and per baseline of its task (see the module)."""
+    from torchrl_delay.policies import (
+        NoOpAction,
+        VmasHeuristicPolicy,
+        ZeroAction,
+        evaluate_policy,
+        load_policy,
+        read_meta,
+    )
+
     rows = []
     metas = sorted(Path(directory).glob("*.json"))
     metas = [m for m in metas if m.with_suffix(".pt").exists()]
@@ -206,6 +214,8 @@ def evaluate(argv: list[str] | None = None) -> list[dict]:
     args = parser.parse_args(argv)
     if args.episodes < 100:
         parser.error("--episodes must be >= 100")
+    import torch
+
     torch.set_num_threads(1)
     rows = evaluate_dir(args.dir, args.episodes, args.seed, args.tasks)
     table = to_markdown(rows, args.seed)

@@ -36,12 +36,8 @@ import shlex
 import sys
 from pathlib import Path
 
-import torch
-
 from torchrl_delay.config import add_config_arguments, load_config
-from torchrl_delay.experiments import ExperimentConfig, merge_runs, run_experiment
-from torchrl_delay.experiments.config import experiment_label
-from torchrl_delay.experiments.runner import rewrite_outputs
+from torchrl_delay.experiments.config import ExperimentConfig, experiment_label
 from torchrl_delay.experiments.sweeps import (
     EXPERIMENTS,
     default_experiments,
@@ -87,6 +83,11 @@ def main(argv: list[str] | None = None) -> None:
     parser = build_parser()
     args = parser.parse_intermixed_args(argv)
     command = " ".join([PROG, *(shlex.quote(a) for a in argv)])
+    # imported after parsing: --help and usage errors answer without importing torchrl
+    import torch
+
+    from torchrl_delay.experiments.runner import rewrite_outputs, run_experiment
+
     torch.set_num_threads(1)
     if args.merge:
         _merge(parser, args.merge, command)
@@ -121,6 +122,8 @@ def main(argv: list[str] | None = None) -> None:
 def _merge(parser: argparse.ArgumentParser, runs: list[str], command: str) -> None:
     if len(runs) < 2:
         parser.error("--merge needs the run to merge into and at least one other run")
+    from torchrl_delay.experiments.runner import merge_runs
+
     target, others = runs[0], runs[1:]
     rows = merge_runs(target, *others)
     commands = [Path(target, "command.txt").read_text().strip()]

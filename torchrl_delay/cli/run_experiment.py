@@ -25,10 +25,8 @@ from __future__ import annotations
 
 import argparse
 
-import torch
-
 from torchrl_delay.config import add_config_arguments, config_from_args
-from torchrl_delay.experiments import ExperimentConfig, run_experiment
+from torchrl_delay.experiments.config import ExperimentConfig
 
 __all__ = ["main"]
 
@@ -51,6 +49,11 @@ def main(argv: list[str] | None = None) -> None:
     parser = build_parser()
     args = parser.parse_intermixed_args(argv)
     config = config_from_args(ExperimentConfig, args, parser)
+    # imported after parsing: --help and usage errors answer without importing torchrl
+    import torch
+
+    from torchrl_delay.experiments.runner import run_experiment
+
     torch.set_num_threads(args.threads)
     run_experiment(config)
 

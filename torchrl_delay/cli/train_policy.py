@@ -30,23 +30,36 @@ from pathlib import Path
 import yaml
 
 from torchrl_delay.config import ConfigError, add_config_arguments, config_from_args
-from torchrl_delay.policies import (
-    DEFAULT_OUT,
-    ChaseConfig,
-    MAPPOConfig,
-    QMIXConfig,
-    train_mappo,
-    train_qmix,
-)
-from torchrl_delay.policies.heuristic import ship_chase_policy
+from torchrl_delay.policies.configs import DEFAULT_OUT, ChaseConfig, MAPPOConfig, QMIXConfig
 
 __all__ = ["ALGORITHMS", "main", "train"]
 
+
+# The trainers import torchrl: they are imported when a run starts, so that --help and usage errors
+# answer without it (seconds of import time).
+def _train_mappo(config, out_dir, resume, verbose) -> dict:
+    from torchrl_delay.policies.mappo import train_mappo
+
+    return train_mappo(config, out_dir, resume, verbose)
+
+
+def _train_qmix(config, out_dir, resume, verbose) -> dict:
+    from torchrl_delay.policies.qmix import train_qmix
+
+    return train_qmix(config, out_dir, resume, verbose)
+
+
+def _ship_chase(config, out_dir, resume, verbose) -> dict:
+    from torchrl_delay.policies.heuristic import ship_chase_policy
+
+    return ship_chase_policy(config, out_dir)
+
+
 #: algorithm -> (config class, ``run(config, out_dir, resume, verbose) -> summary``)
 ALGORITHMS: dict[str, tuple[type, Callable[..., dict]]] = {
-    "mappo": (MAPPOConfig, train_mappo),
-    "qmix": (QMIXConfig, train_qmix),
-    "chase": (ChaseConfig, lambda config, out, resume, verbose: ship_chase_policy(config, out)),
+    "mappo": (MAPPOConfig, _train_mappo),
+    "qmix": (QMIXConfig, _train_qmix),
+    "chase": (ChaseConfig, _ship_chase),
 }
 
 

@@ -36,26 +36,20 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
-from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import Compose, EnvBase
-
-from torchrl_delay.channel import DelayChannel
 from torchrl_delay.config import add_config_arguments, config_from_args, config_to_dict, option
-from torchrl_delay.envs import TASKS
-from torchrl_delay.envs.resolve import is_callable_spec, resolve_env_factory, resolve_layout
-from torchrl_delay.experiments.runner import resolve_policy
-from torchrl_delay.layouts import GroupLayout, ObservationLayout
-from torchrl_delay.policies import VmasHeuristicPolicy, load_policy, policy_input_transforms
-from torchrl_delay.seeding import SeededTransformedEnv
-from torchrl_delay.world_model import (
-    StreamDataConfig,
-    WorldModelTrainConfig,
-    collect_streams,
-    save_world_model,
-    train_world_model,
-)
+from torchrl_delay.envs.factory import TASKS
+from torchrl_delay.world_model.configs import StreamDataConfig, WorldModelTrainConfig
+
+if TYPE_CHECKING:
+    from tensordict.nn import TensorDictModuleBase
+    from torchrl.envs import EnvBase
+
+    from torchrl_delay.layouts import GroupLayout, ObservationLayout
+
+# The modules that import torch and torchrl are imported in the functions that use them, so that
+# --help and usage errors answer without them (seconds of import time).
 
 __all__ = ["WorldModelJobConfig", "main", "resolve_job", "train_group"]
 
@@ -156,6 +150,8 @@ def resolve_job(cfg: WorldModelJobConfig) -> Job:
             f"env {cfg.env!r} needs its layout: set layout to a registered name or to "
             "'module:function' returning the env's ObservationLayout or GroupLayout"
         )
+    from torchrl_delay.envs.resolve import resolve_env_factory, resolve_layout
+
     factory = resolve_env_factory(cfg.env or cfg.task)
     layout = resolve_layout(cfg.layout or cfg.task)
     return Job(factory, layout, cfg.task or layout.task)
@@ -169,6 +165,10 @@ def collecting_policy(
     A checkpoint of a registered task is checked against the task; a checkpoint for your own env,
     or a policy factory (called as ``factory(env=env)``), gets a one-env instance of the env.
     """
+    from torchrl_delay.envs.resolve import is_callable_spec
+    from torchrl_delay.experiments.runner import resolve_policy
+    from torchrl_delay.policies import VmasHeuristicPolicy, load_policy
+
     if cfg.policy == "random":
         return None
     if cfg.policy == "heuristic":
@@ -190,6 +190,12 @@ def _with_policy_inputs(factory: Callable[..., EnvBase], policy, layout) -> Call
     """``factory`` with the input transforms ``policy`` reads through (a recurrent state, a
     history), behind a delay-free channel: the env collect_streams sees; ``factory`` itself for a
     policy that reads the plain observation."""
+    from torchrl.envs import Compose
+
+    from torchrl_delay.channel import DelayChannel
+    from torchrl_delay.policies import policy_input_transforms
+    from torchrl_delay.seeding import SeededTransformedEnv
+
     if not policy_input_transforms(policy, layout):
         return factory
 
@@ -213,6 +219,8 @@ def main(argv: list[str] | None = None) -> None:
     """Parse ``argv`` (default ``sys.argv[1:]``) and train one model per group."""
     parser = build_parser()
     cfg = config_from_args(WorldModelJobConfig, parser.parse_intermixed_args(argv), parser)
+    import torch
+
     torch.set_num_threads(cfg.threads)
     try:
         job = resolve_job(cfg)
@@ -236,6 +244,8 @@ def train_group(
     cfg: WorldModelJobConfig, job: Job, group: str | None, out: Path, name: str
 ) -> Path:
     """Collect the streams of ``group``, train its model, write ``<name>.pt|_curves.json|.png``."""
+    from torchrl_delay.world_model import collect_streams, save_world_model, train_world_model
+
     layout = job.layout
     t0 = time.perf_counter()
     policy = collecting_policy(cfg, job, layout[group])

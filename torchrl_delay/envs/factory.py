@@ -84,11 +84,10 @@ from __future__ import annotations
 
 import functools
 import importlib
+from typing import TYPE_CHECKING
 
-from torchrl.envs import Compose, EnvBase, StepCounter, TransformedEnv
-
-from torchrl_delay.envs.transforms import ActionSmoothing, ShareAgentFeatures
-from torchrl_delay.layouts.vmas import BUZZ_WIRE_SHARED_FEATURES
+if TYPE_CHECKING:
+    from torchrl.envs import EnvBase
 
 __all__ = ["TASKS", "make_env"]
 
@@ -121,7 +120,11 @@ def _episode_length(task_kwargs: dict, name: str) -> dict:
 
 # ---------------------------------------------------------------------------------------- VMAS
 def _make_vmas(scenario: str, num_envs: int, device, seed: int | None, **kwargs) -> EnvBase:
+    from torchrl.envs import Compose, StepCounter, TransformedEnv
     from torchrl.envs.libs.vmas import VmasEnv
+
+    from torchrl_delay.envs.transforms import ShareAgentFeatures
+    from torchrl_delay.layouts.vmas import BUZZ_WIRE_SHARED_FEATURES
 
     kwargs = _episode_length(kwargs, "max_steps")
     kwargs.setdefault("continuous_actions", True)
@@ -215,7 +218,10 @@ def _make_mamujoco(
             "MaMuJoCo and Gymnasium MuJoCo tasks need `gymnasium-robotics` and `mujoco`: "
             "pip install 'torchrl_delay[mamujoco]'."
         ) from err
+    from torchrl.envs import TransformedEnv
+
     from torchrl_delay.envs.batched import MultiAgentBatchEnv, ParallelEnvInstance
+    from torchrl_delay.envs.transforms import ActionSmoothing
 
     kwargs = _episode_length(kwargs, "max_episode_steps")
     if agent_conf is not None:  # MaMuJoCo ignores agent_obsk for a single-agent task

@@ -1,7 +1,10 @@
 """Resolve ``"module:function"`` strings (in configs and on the command line) to callables.
 
 A user's env factory, layout or policy can be named in a config by the import path of a function
-that builds it, ``"package.module:function"`` (``"examples.own_vmas:make_env"``). This module holds
+that builds it, ``"package.module:function"`` (``"examples.own_vmas:make_env"``), or by the Python
+file that defines it, ``"path/to/script.py:function"`` (a relative path is taken from the working
+directory; the file is loaded as a module of its own, so a script's ``if __name__ == "__main__":``
+block does not run). This module holds
 the one resolver used by the runner, the world-model tools and the command-line entry points, and
 the two lookups built on it: :func:`resolve_env_factory` (a registered task or a user's factory) and
 :func:`resolve_layout` (a registered layout, a factory or a layout object).
@@ -15,6 +18,11 @@ env's own limit). :func:`torchrl_delay.envs.make_env` of a registered task is su
 working directory on ``sys.path`` (as ``python -m`` would have it), because the console entry points
 do not put it there and a config names modules of the project it runs in (``examples.own_vmas``).
 
+*Decision*: ``"file.py:function"`` is accepted beside import paths, because a function defined in a
+script run as ``python script.py`` lives in ``__main__``, which no other process can import: the
+experiment runner records such a function by its file (:func:`callable_label`), and the record is
+then a name that a config can use again.
+
 Example:
     >>> from torchrl_delay.envs.resolve import resolve_callable
     >>> resolve_callable("math:sqrt")(16.0)
@@ -23,32 +31,44 @@ Example:
     True
     >>> is_callable_spec("examples.own_vmas:make_env"), is_callable_spec("vmas/balance")
     (True, False)
+    >>> is_callable_spec("scripts/my_env.py:make_env")
+    True
 """
 
 from __future__ import annotations
 
 import functools
 import importlib
+import importlib.util
 import os
 import sys
+import zlib
 from collections.abc import Callable
 from typing import Any
 
 from torchrl_delay.envs.factory import TASKS, make_env
 from torchrl_delay.layouts import GroupLayout, ObservationLayout, get_layout
 
-__all__ = ["is_callable_spec", "resolve_callable", "resolve_env_factory", "resolve_layout"]
+__all__ = [
+    "callable_label",
+    "is_callable_spec",
+    "resolve_callable",
+    "resolve_env_factory",
+    "resolve_layout",
+]
 
 
 def is_callable_spec(spec: Any) -> bool:
-    """Whether ``spec`` is a ``"module:function"`` string (one ``:``, a module path before it).
+    """Whether ``spec`` is a ``"module:function"`` or ``"file.py:function"`` string (one ``:``).
 
     Task names (``"vmas/balance"``) and file paths (``"artifacts/policies/x.pt"``) are not, so a
-    config field can take either a registered name/path or an import path.
+    config field can take either a registered name/path or a callable's name.
     """
     if not isinstance(spec, str) or spec.count(":") != 1:
         return False
     module, attr = spec.split(":")
+    if module.endswith(".py") and len(module) > 3:  # a Python file
+        return all(p.isidentifier() for p in attr.split("."))
     parts = module.split(".") + attr.split(".")
     return all(p.isidentifier() for p in parts)
 
@@ -58,11 +78,13 @@ def resolve_callable(spec: str | Callable[..., Any]) -> Callable[..., Any]:
 
     Args:
         spec (str or callable): ``"package.module:function"`` (the attribute may be dotted,
-            ``"module:Class.method"``), or any callable (returned as is).
+            ``"module:Class.method"``), ``"path/to/file.py:function"``, or any callable (returned
+            as is).
 
     Raises:
         ValueError: ``spec`` is a string that is not of the form ``"module:function"``.
-        ImportError: the module cannot be imported (the message names it and the reason).
+        ImportError: the module cannot be imported, or the file does not exist (the message names
+            it and the reason).
         AttributeError: the module has no such attribute (the message lists what it has).
         TypeError: the attribute exists but is not callable, or ``spec`` is neither a string nor
             a callable.
@@ -77,11 +99,11 @@ def resolve_callable(spec: str | Callable[..., Any]) -> Callable[..., Any]:
         raise ValueError(
             f"{spec!r} is not of the form 'package.module:function' (one ':' between an "
             "importable module path and the name of a function in it), e.g. "
-            "'examples.own_vmas:make_env'"
+            "'examples.own_vmas:make_env', or 'path/to/file.py:function'"
         )
     module_name, attr_path = spec.split(":")
     try:
-        obj: Any = _import(module_name)
+        obj: Any = _load_file(module_name) if module_name.endswith(".py") else _import(module_name)
     except ImportError as exc:
         raise ImportError(
             f"cannot import module {module_name!r} named in {spec!r}: {exc}. Check the spelling, "
@@ -116,6 +138,58 @@ def _import(module_name: str):
             raise
         sys.path.append(cwd)
         return importlib.import_module(module_name)
+
+
+def _load_file(path: str):
+    """The module defined by the Python file ``path`` (relative to the working directory), loaded
+    once per process under a name of its own (registered in ``sys.modules``)."""
+    file = os.path.abspath(path)
+    if not os.path.isfile(file):
+        raise ImportError(f"no such file {file!r}")
+    stem = "".join(c if c.isalnum() else "_" for c in os.path.splitext(os.path.basename(file))[0])
+    name = f"_torchrl_delay_file_{stem}_{zlib.crc32(file.encode()):08x}"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, file)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load {file!r} as a Python module")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return module
+
+
+def callable_label(obj: Any) -> str | None:
+    """The name a config can use for the function or class ``obj``, or ``None`` if it has none.
+
+    ``"module:qualname"`` for a function of an importable module; ``"path/to/script.py:qualname"``
+    for one defined in the script run as ``__main__`` (the path relative to the working directory
+    when the script lies under it); ``None`` for a function with no importable name (defined in an
+    interactive session or inside another function, a lambda) or an object without a qualname.
+
+    Example:
+        >>> import math
+        >>> callable_label(math.sqrt)
+        'math:sqrt'
+        >>> callable_label(lambda: 0) is None
+        True
+    """
+    qualname = getattr(obj, "__qualname__", None)
+    module = getattr(obj, "__module__", None)
+    if not isinstance(qualname, str) or not isinstance(module, str) or "<" in qualname:
+        return None
+    if module != "__main__":
+        return f"{module}:{qualname}"
+    file = getattr(sys.modules.get("__main__"), "__file__", None)
+    if not file or not file.endswith(".py"):
+        return None
+    file = os.path.abspath(file)
+    relative = os.path.relpath(file)
+    return f"{file if relative.startswith('..') else relative}:{qualname}"
 
 
 def resolve_env_factory(spec: str | Callable[..., Any]) -> Callable[..., Any]:

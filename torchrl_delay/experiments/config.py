@@ -31,6 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from torchrl_delay._utils import check_seed
 from torchrl_delay.config import option
 from torchrl_delay.envs import TASKS
 from torchrl_delay.experiments.settings import METHODS, parse_method, parse_setting
@@ -126,7 +127,9 @@ class ExperimentConfig:
         help="delay settings, e.g. fixed:6, uniform:3:9, fixed:6+ge:0.1:4 (Gilbert-Elliott "
         "loss), fixed:6+noise:0.1 (observation noise); see torchrl_delay.experiments.settings",
     )
-    seeds: list[int] = option(default_factory=lambda: [0, 1], help="seeds (env and channel)")
+    seeds: list[int] = option(
+        default_factory=lambda: [0, 1], help="seeds (env and channel), each in [0, 2**32 - 1]"
+    )
     episodes: int = option(32, help="episodes per (method, setting, seed): the env batch size")
     max_steps: int = option(100, help="episode length in env steps")
     gamma_kinematic: float = option(
@@ -164,6 +167,9 @@ class ExperimentConfig:
             parse_setting(setting)
         if not self.seeds:
             raise ValueError("seeds is empty: name at least one seed")
+        for i, seed in enumerate(self.seeds):
+            check_seed(seed, f"seeds[{i}]")
+        check_seed(self.calibration_seed, "calibration_seed")
         for name in ("episodes", "max_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

@@ -70,7 +70,7 @@ from torchrl_delay._utils import key_tuple
 from torchrl_delay.channel import ActionDelay, DelayChannel, ObservationNoise
 from torchrl_delay.config import config_to_dict, load_config
 from torchrl_delay.envs import resolve_env_factory, resolve_layout, returns_from_rollout
-from torchrl_delay.envs.resolve import is_callable_spec, resolve_callable
+from torchrl_delay.envs.resolve import callable_label, is_callable_spec, resolve_callable
 from torchrl_delay.experiments.backends import map_jobs
 from torchrl_delay.experiments.config import (
     EXECUTION_FIELDS,
@@ -112,7 +112,7 @@ class _Context:
         # env may seed the global RNG (VMAS), so this order keeps the calibration rollout's draws.
         self.policy = resolve_policy(spec, None, task) if _loads_alone(spec, task) else None
         # delay-free calibration rollout of the policy: Q of the kinematic model, noise scales
-        env = TransformedEnv(
+        env = _with_transform(
             self.make_base(
                 num_envs=config["episodes"],
                 seed=config["calibration_seed"],
@@ -210,6 +210,20 @@ class _Context:
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
                 td = env.rollout(c["max_steps"], self.policy, break_when_any_done=False)
         return returns_from_rollout(td, self.layout)  # mean over all agents of all groups
+
+
+def _with_transform(base: EnvBase, transform) -> TransformedEnv:
+    """``base`` (a fresh env from the factory) with ``transform`` last.
+
+    *Decision*: a factory's ``TransformedEnv`` (a ``StepCounter`` episode limit, a task's own
+    transforms) gets the transform appended rather than a second ``TransformedEnv`` around it,
+    because torchrl unwraps such nesting anyway, with a warning on every run; the env is the one the
+    factory just built, so appending changes nothing the caller holds.
+    """
+    if type(base) is TransformedEnv:
+        base.append_transform(transform)
+        return base
+    return TransformedEnv(base, transform)
 
 
 def _world_model_paths(spec: str | Mapping[str, str], layout) -> str | dict[str, str]:
@@ -357,7 +371,8 @@ def run_experiment(
             config's ``world_model``.
 
     An object given here is recorded in ``settings.json`` under its field by a label (a
-    function's ``module:qualname``, a layout's name, a module's class). With the ``process`` and
+    function's ``module:qualname``, or ``path/to/script.py:qualname`` for a function of the
+    script run as ``__main__``; a layout's name; a module's class). With the ``process`` and
     ``ray`` backends the objects are pickled to the workers (define factories at module level).
     The jobs run on ``config.backend`` (see the module docstring); the rows come back in job order
     on every backend, and scalars are logged in that order once all jobs are done.
@@ -428,7 +443,13 @@ def run_experiment(
 
 
 def _label(obj) -> str:
-    """How ``settings.json`` names an object passed to :func:`run_experiment`."""
+    """How ``settings.json`` names an object passed to :func:`run_experiment`.
+
+    A function is named so that a config can load it again
+    (:func:`~torchrl_delay.envs.resolve.callable_label`): ``"module:function"``, or
+    ``"path/to/script.py:function"`` for a function of the script run as ``__main__``; one with no
+    importable name (an interactive session, a nested function) is named with a note saying so.
+    """
     if isinstance(obj, ObservationLayout):
         return obj.task
     if isinstance(obj, GroupLayout):
@@ -437,9 +458,15 @@ def _label(obj) -> str:
         return f"{{{', '.join(f'{k}: {_label(v)}' for k, v in obj.items())}}}"
     if isinstance(obj, torch.nn.Module):
         return f"<{type(obj).__name__}>"
+    label = callable_label(obj)  # "module:function", or "script.py:function" for __main__
+    if label is not None:
+        return label
     qualname = getattr(obj, "__qualname__", None)
     if qualname is not None:
-        return f"{obj.__module__}:{qualname}"
+        return (
+            f"{obj.__module__}:{qualname} (not importable: name it by 'module:function' or "
+            "'file.py:function' to run this config again)"
+        )
     return f"<{type(obj).__name__}>"
 
 

@@ -58,7 +58,6 @@ from pathlib import Path
 
 from torchrl_delay.config import config_to_dict, load_config
 from torchrl_delay.experiments.config import ExperimentConfig, experiment_label
-from torchrl_delay.experiments.runner import gap_noise, recovery
 
 __all__ = [
     "EXPERIMENTS",
@@ -170,6 +169,9 @@ def recovery_by_delay(rows: list[dict]) -> dict[str, dict[int, float]]:
     ρ is NaN where the delay's cost ``R_undelayed − R_stale`` is within the paired noise of
     :func:`~torchrl_delay.experiments.runner.gap_noise` (two standard errors of the per-seed gap).
     """
+    # the runner imports torchrl: imported here, so the sweeps' names load without it
+    from torchrl_delay.experiments.runner import gap_noise, recovery
+
     by: dict[tuple[str, str], dict] = {}
     for r in rows:
         by.setdefault((r["method"], r["setting"]), {})[r.get("seed")] = float(r["mean_return"])

@@ -161,7 +161,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from torchrl_delay._utils import env_reset_mask, iter_transforms, key_tuple, parent_env
+from torchrl_delay._utils import check_bool, env_reset_mask, iter_transforms, key_tuple, parent_env
 from torchrl_delay.channel.transform import ChannelKeys, DelayChannel
 from torchrl_delay.filtering.models import (
     DtypeCast,
@@ -207,7 +207,7 @@ class StreamLayout:
 
     def __init__(self, g: GroupLayout, joint: bool = False) -> None:
         sizes = g.block_sizes
-        self.joint = bool(joint)
+        self.joint = check_bool(joint, "joint", "StreamLayout")
         feature_block = torch.zeros(g.comm_dim, dtype=torch.long)
         for k, sl in enumerate(g.block_slices):
             feature_block[sl] = k

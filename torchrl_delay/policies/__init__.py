@@ -8,27 +8,40 @@ Example:
     [('agents', 'observation')]
 """
 
-from torchrl_delay.policies.checkpoint import (
-    PolicyCheckpointError,
-    load_policy,
-    read_meta,
-    register_policy_builder,
-    save_policy,
-)
-from torchrl_delay.policies.delay_aware import DelayTrainingConfig
-from torchrl_delay.policies.evaluation import evaluate_policy, held_out_evaluation
-from torchrl_delay.policies.heuristic import (
-    ChaseConfig,
-    MPEChasePolicy,
-    NoOpAction,
-    VmasHeuristicPolicy,
-    ZeroAction,
-)
-from torchrl_delay.policies.inputs import policy_input_transforms
-from torchrl_delay.policies.mappo import MAPPO, MAPPOConfig, build_actor, build_critic, train_mappo
-from torchrl_delay.policies.qmix import QMIX, QMIXConfig, train_qmix
-from torchrl_delay.policies.qmix import build_actor as build_qmix_actor
-from torchrl_delay.policies.trainer import DEFAULT_OUT, Algorithm, Trainer
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from torchrl_delay.policies.checkpoint import (
+        PolicyCheckpointError,
+        load_policy,
+        read_meta,
+        register_policy_builder,
+        save_policy,
+    )
+    from torchrl_delay.policies.delay_aware import DelayTrainingConfig
+    from torchrl_delay.policies.evaluation import evaluate_policy, held_out_evaluation
+    from torchrl_delay.policies.heuristic import (
+        ChaseConfig,
+        MPEChasePolicy,
+        NoOpAction,
+        VmasHeuristicPolicy,
+        ZeroAction,
+    )
+    from torchrl_delay.policies.inputs import policy_input_transforms
+    from torchrl_delay.policies.mappo import (
+        MAPPO,
+        MAPPOConfig,
+        build_actor,
+        build_critic,
+        train_mappo,
+    )
+    from torchrl_delay.policies.qmix import QMIX, QMIXConfig, train_qmix
+    from torchrl_delay.policies.qmix import build_actor as build_qmix_actor
+    from torchrl_delay.policies.trainer import DEFAULT_OUT, Algorithm, Trainer
 
 __all__ = [
     "DEFAULT_OUT",
@@ -58,3 +71,49 @@ __all__ = [
     "train_mappo",
     "train_qmix",
 ]
+
+#: public name -> (module, attribute), imported on first use (see the package root)
+_LAZY = {
+    "PolicyCheckpointError": ("torchrl_delay.policies.checkpoint", "PolicyCheckpointError"),
+    "load_policy": ("torchrl_delay.policies.checkpoint", "load_policy"),
+    "read_meta": ("torchrl_delay.policies.checkpoint", "read_meta"),
+    "register_policy_builder": ("torchrl_delay.policies.checkpoint", "register_policy_builder"),
+    "save_policy": ("torchrl_delay.policies.checkpoint", "save_policy"),
+    "DelayTrainingConfig": ("torchrl_delay.policies.delay_aware", "DelayTrainingConfig"),
+    "evaluate_policy": ("torchrl_delay.policies.evaluation", "evaluate_policy"),
+    "held_out_evaluation": ("torchrl_delay.policies.evaluation", "held_out_evaluation"),
+    "ChaseConfig": ("torchrl_delay.policies.heuristic", "ChaseConfig"),
+    "MPEChasePolicy": ("torchrl_delay.policies.heuristic", "MPEChasePolicy"),
+    "NoOpAction": ("torchrl_delay.policies.heuristic", "NoOpAction"),
+    "VmasHeuristicPolicy": ("torchrl_delay.policies.heuristic", "VmasHeuristicPolicy"),
+    "ZeroAction": ("torchrl_delay.policies.heuristic", "ZeroAction"),
+    "policy_input_transforms": ("torchrl_delay.policies.inputs", "policy_input_transforms"),
+    "MAPPO": ("torchrl_delay.policies.mappo", "MAPPO"),
+    "MAPPOConfig": ("torchrl_delay.policies.mappo", "MAPPOConfig"),
+    "build_actor": ("torchrl_delay.policies.mappo", "build_actor"),
+    "build_critic": ("torchrl_delay.policies.mappo", "build_critic"),
+    "train_mappo": ("torchrl_delay.policies.mappo", "train_mappo"),
+    "QMIX": ("torchrl_delay.policies.qmix", "QMIX"),
+    "QMIXConfig": ("torchrl_delay.policies.qmix", "QMIXConfig"),
+    "train_qmix": ("torchrl_delay.policies.qmix", "train_qmix"),
+    "build_qmix_actor": ("torchrl_delay.policies.qmix", "build_actor"),
+    "DEFAULT_OUT": ("torchrl_delay.policies.trainer", "DEFAULT_OUT"),
+    "Algorithm": ("torchrl_delay.policies.trainer", "Algorithm"),
+    "Trainer": ("torchrl_delay.policies.trainer", "Trainer"),
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        module, attr = _LAZY[name]
+        value = getattr(importlib.import_module(module), attr)
+    elif not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}"):  # a submodule
+        value = importlib.import_module(f"{__name__}.{name}")
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_LAZY})

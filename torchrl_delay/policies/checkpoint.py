@@ -15,9 +15,10 @@ dataclass (so it is validated and missing fields take their defaults) and calls
 ``(group, "observation")`` and writes ``(group, "action")``: the belief filter or the delay channel
 sits between env and policy without renaming anything.
 
-Every failure to load a checkpoint (a missing or unreadable file, a bad sidecar, an unknown algorithm,
-a config the algorithm rejects, another task or other dims, weights that do not fit) raises
-:class:`PolicyCheckpointError`, whose message names the file and says what to do.
+Every failure to load a checkpoint (a missing, empty or unreadable file, a bad sidecar, an unknown
+algorithm, a config the algorithm rejects, another task or other dims, NaN or infinite weights,
+weights that do not fit in shape or dtype) raises :class:`PolicyCheckpointError`, whose message names
+the file and says what to do.
 
 Example:
     >>> import tempfile, torch
@@ -51,6 +52,7 @@ import torchrl
 from tensordict.nn import TensorDictModule
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
+from torchrl_delay._utils import check_state_values
 from torchrl_delay.channel import DelayChannel
 from torchrl_delay.config import ConfigError, config_to_dict, load_config
 from torchrl_delay.envs import make_env
@@ -225,6 +227,11 @@ def _read_weights(pt: Path, device) -> dict:
         raise PolicyCheckpointError(
             f"No policy weights {pt} beside its metadata; copy <name>.pt next to <name>.json."
         )
+    if pt.stat().st_size == 0:
+        raise PolicyCheckpointError(
+            f"The policy weights {pt} are empty (0 bytes): the file was not written completely "
+            f"(an interrupted save, copy or download); {_RESAVE}."
+        )
     try:
         state = torch.load(pt, weights_only=True, map_location=device)
     except Exception as err:  # torch raises many kinds (zip, unpickling, index) for a bad file
@@ -244,7 +251,19 @@ def _read_weights(pt: Path, device) -> dict:
         raise PolicyCheckpointError(
             f"The policy weights {pt} hold a {type(state).__name__}, not a state dict; {_RESAVE}."
         )
+    _check_values(pt, state)
     return state
+
+
+def _check_values(pt: Path, state: dict, reference: dict | None = None) -> None:
+    """Refuse non-tensor entries, NaN or infinite weights and (with the actor's ``reference`` state
+    dict) weights whose dtype the actor cannot take exactly (see :func:`load_policy`)."""
+    problems = check_state_values(state, reference)
+    if problems:
+        raise PolicyCheckpointError(
+            f"The policy weights {pt} cannot be used: " + "; ".join(problems) + ". The checkpoint "
+            f"is corrupt, its training diverged or it was saved from another model; {_RESAVE}."
+        )
 
 
 def _describe(dims: dict) -> str:
@@ -289,9 +308,17 @@ def load_policy(
         deterministic under ``set_exploration_type(ExplorationType.DETERMINISTIC)``.
 
     Raises:
-        PolicyCheckpointError: a file is missing or unreadable, the checkpoint's algorithm has no
-            registered builder, its config is invalid, its task or dims differ from
-            ``task``/``env``, or the weights do not fit (the message names the file and the fix).
+        PolicyCheckpointError: a file is missing, empty or unreadable, the checkpoint's algorithm
+            has no registered builder, its config is invalid, its task or dims differ from
+            ``task``/``env``, a weight is NaN or infinite, or the weights do not fit: other shapes,
+            integer or boolean values for floating weights, or a precision the actor cannot hold
+            exactly (the message names the file, the tensor and the fix).
+
+    *Decision*: weights of another floating precision are loaded when the actor's dtype holds them
+    exactly (float64 weights of a float32 actor saved after ``.double()``, float16 weights) and
+    refused otherwise, because an inexact cast would silently give another policy than the one that
+    was evaluated; integer and boolean values for floating weights are always refused, because the
+    cast would turn almost every weight into 0 or 1. The world-model loader applies the same rules.
     """
     pt, js = policy_paths(path)
     meta = read_meta(path)
@@ -325,6 +352,7 @@ def load_policy(
         env = _behind_inputs(env, delay, ck_task, config.groups)
     _check_dims(env, meta, pt)
     actor = builder(config, env)
+    _check_values(pt, state, actor.state_dict())
     try:
         actor.load_state_dict(state)
     except RuntimeError as err:

@@ -55,8 +55,8 @@ from torchrl.envs.transforms import (
 )
 
 from torchrl_delay.channel import DelayChannel, UniformDelay
-from torchrl_delay.config import option
 from torchrl_delay.layouts import get_layout
+from torchrl_delay.policies.configs import DelayTrainingConfig
 from torchrl_delay.policies.inputs import policy_input_transforms
 
 __all__ = [
@@ -69,53 +69,6 @@ __all__ = [
     "teacher_targets",
     "training_transforms",
 ]
-
-
-@dataclass
-class DelayTrainingConfig:
-    """How a policy is trained under delay (DR, DR + H, DR + H + KD); see the module docstring."""
-
-    delay: list[int] = option(
-        default_factory=lambda: [0, 12],
-        help="[low, high]: the training channel's per-packet delay, uniform on low..high steps",
-    )
-    history: int = option(
-        1, help="delayed observations the policy reads (1: the current delayed view only)"
-    )
-    ages: bool = option(False, help="the policy also reads every block's age (steps / delay[1])")
-    teacher: str | None = option(
-        None,
-        help="a delay-free policy checkpoint distilled from (on the true observation); null: none",
-    )
-    kd_coeff: float = option(1.0, help="weight of the distillation loss, > 0")
-    privileged_critic: bool = option(
-        True, help="the MAPPO critic / QMIX mixer read the true (undelayed) observations"
-    )
-
-    def __post_init__(self) -> None:
-        ok = (
-            isinstance(self.delay, list | tuple)
-            and len(self.delay) == 2
-            and all(isinstance(d, int) and not isinstance(d, bool) for d in self.delay)
-            and 0 <= self.delay[0] <= self.delay[1]
-        )
-        if not ok:
-            raise ValueError(
-                f"delay_training.delay must be [low, high] with integers 0 <= low <= high, got "
-                f"{self.delay!r}; e.g. delay: [0, 12]"
-            )
-        self.delay = [int(d) for d in self.delay]
-        if not (isinstance(self.history, int) and self.history >= 1):
-            raise ValueError(
-                f"delay_training.history must be an integer >= 1, got {self.history!r}"
-            )
-        if not self.kd_coeff > 0:
-            raise ValueError(f"delay_training.kd_coeff must be > 0, got {self.kd_coeff!r}")
-
-    @property
-    def has_inputs(self) -> bool:
-        """Whether the policy's input differs from the delayed observation (history or ages)."""
-        return self.history > 1 or self.ages
 
 
 def input_transforms(config: DelayTrainingConfig, task, groups: Sequence[str]) -> list[Transform]:

@@ -6,8 +6,8 @@ input the delay hurts; see :class:`MPEChasePolicy`) and the constant-action base
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -15,12 +15,12 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
-from torchrl_delay.config import option
 from torchrl_delay.envs import make_env
 from torchrl_delay.layouts import get_layout
 from torchrl_delay.policies.checkpoint import group_dims, register_policy_builder, save_policy
+from torchrl_delay.policies.configs import ChaseConfig
 from torchrl_delay.policies.evaluation import held_out_evaluation
-from torchrl_delay.policies.trainer import DEFAULT_OUT, PolicyConfig, as_config, require
+from torchrl_delay.policies.trainer import DEFAULT_OUT, as_config
 
 __all__ = [
     "ChaseConfig",
@@ -33,11 +33,29 @@ __all__ = [
 ]
 
 
+#: Packages a VMAS scenario's ``HeuristicPolicy`` imports when it acts (VMAS does not install them).
+HEURISTIC_NEEDS: dict[str, tuple[str, ...]] = {"navigation": ("cvxpy", "cvxpylayers")}
+
+#: The pip requirement that provides a module (cvxpylayers brings cvxpy with it).
+_PIP_NAMES = {"cvxpy": "cvxpylayers", "cvxpylayers": "cvxpylayers"}
+
+
+def _missing_package(scenario: str, module: str) -> ModuleNotFoundError:
+    package = _PIP_NAMES.get(module.split(".")[0], module.split(".")[0])
+    return ModuleNotFoundError(
+        f"VMAS {scenario}'s HeuristicPolicy needs the package {module!r}, which is not "
+        f"installed (VMAS does not install it): pip install {package}",
+        name=module,
+    )
+
+
 class VmasHeuristicPolicy(TensorDictModuleBase):
     """Apply ``vmas.scenarios.<scenario>.HeuristicPolicy`` to every agent of a batched VMAS env.
 
     The heuristic reads each agent's observation and writes its action; agents are folded into the
-    batch, so one call serves any number of envs and agents.
+    batch, so one call serves any number of envs and agents. Some heuristics need a package VMAS
+    does not install (``navigation``'s needs ``cvxpy`` and ``cvxpylayers``: ``pip install
+    cvxpylayers``); a missing one raises ``ModuleNotFoundError`` naming it and the pip command.
 
     Example:
         >>> from torchrl_delay.envs import make_env
@@ -59,6 +77,10 @@ class VmasHeuristicPolicy(TensorDictModuleBase):
         module = importlib.import_module(f"vmas.scenarios.{scenario}")
         if not hasattr(module, "HeuristicPolicy"):
             raise ValueError(f"VMAS scenario {scenario!r} has no HeuristicPolicy.")
+        missing = [m for m in HEURISTIC_NEEDS.get(scenario, ()) if not importlib.util.find_spec(m)]
+        if missing:
+            raise _missing_package(scenario, missing[0])
+        self.scenario = scenario
         self.heuristic = module.HeuristicPolicy(continuous_action=True)
         self.u_range = float(u_range)
         self.in_keys, self.out_keys = [obs_key], [action_key]
@@ -67,7 +89,10 @@ class VmasHeuristicPolicy(TensorDictModuleBase):
         obs = tensordict.get(self.in_keys[0])
         flat = obs.reshape(-1, obs.shape[-1])
         with torch.no_grad():
-            action = self.heuristic.compute_action(flat, u_range=self.u_range)
+            try:
+                action = self.heuristic.compute_action(flat, u_range=self.u_range)
+            except ModuleNotFoundError as err:  # VMAS imports a heuristic's solver when it acts
+                raise _missing_package(self.scenario, err.name or str(err)) from err
         tensordict.set(self.out_keys[0], action.reshape(*obs.shape[:-1], action.shape[-1]))
         return tensordict
 
@@ -164,21 +189,6 @@ class NoOpAction(TensorDictModuleBase):
             action = torch.zeros(obs.shape[:-1], dtype=torch.long, device=obs.device)
             tensordict.set(act_key, action)
         return tensordict
-
-
-@dataclass
-class ChaseConfig(PolicyConfig):
-    """The scripted Tag predators (``configs/chase_*.yaml`` mirror it field for field)."""
-
-    ALGORITHM = "chase"
-
-    lead: float = option(
-        0.5, help="each predator heads for prey_pos + lead x prey_vel (0: the prey's position)"
-    )
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        require(isinstance(self.group, str), f"the chase rule acts for one group, got {self.group}")
 
 
 def build_chase_policy(config: ChaseConfig | dict, env=None) -> MPEChasePolicy:

@@ -39,9 +39,6 @@ Example:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Literal
-
 import torch
 from tensordict.nn import (
     NormalParamExtractor,
@@ -58,11 +55,11 @@ from torchrl.envs.transforms import DoneTransform
 from torchrl.modules import ProbabilisticActor, TanhNormal
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
-from torchrl_delay.config import option
 from torchrl_delay.policies.checkpoint import group_dims, group_keys, register_policy_builder
+from torchrl_delay.policies.configs import MAPPOConfig, TerminalBonus
 from torchrl_delay.policies.delay_aware import distillation_loss, load_teacher, teacher_targets
-from torchrl_delay.policies.networks import ACTIVATIONS, MLPConfig, multi_agent_mlp
-from torchrl_delay.policies.trainer import Algorithm, TrainConfig, as_config, require_range
+from torchrl_delay.policies.networks import ACTIVATIONS, multi_agent_mlp
+from torchrl_delay.policies.trainer import Algorithm, as_config
 
 __all__ = [
     "MAPPO",
@@ -79,70 +76,6 @@ __all__ = [
     "train_mappo",
     "update_observation_norms",
 ]
-
-
-@dataclass
-class TerminalBonus:
-    """A training-only reward for the steps that end an episode by the scenario's own rule."""
-
-    value: float = option(help="added to the reward of a terminating step (negative: a penalty)")
-    min_reward: float = option(
-        help="only terminating steps whose reward is above this get the bonus (e.g. -5 tells "
-        "buzz_wire's goal, reward about 0, from a wall contact, reward -10)"
-    )
-
-
-@dataclass
-class MAPPOConfig(TrainConfig):
-    """MAPPO hyperparameters (``configs/mappo_*.yaml`` mirror it field for field)."""
-
-    ALGORITHM = "mappo"
-
-    frames_per_batch: int = option(6000, help="env frames collected per iteration (all envs)")
-    num_epochs: int = option(30, help="passes over each collected batch")
-    minibatch_size: int = option(400, help="frames per gradient step")
-    lr: float = option(3e-4, help="Adam learning rate of actor and critic")
-    lr_anneal: bool = option(False, help="decay the learning rate linearly to 0 over total_frames")
-    max_grad_norm: float = option(1.0, help="gradient-norm clipping threshold")
-    gamma: float = option(0.99, help="discount factor, in (0, 1]")
-    lmbda: float = option(0.9, help="GAE lambda, in [0, 1]")
-    clip_epsilon: float = option(0.2, help="PPO ratio clipping, > 0")
-    entropy_coeff: float = option(1e-4, help="weight of the entropy bonus, >= 0")
-    critic_coeff: float = option(1.0, help="weight of the critic loss, >= 0")
-    loss_critic_type: Literal["l1", "l2", "smooth_l1"] = option(
-        "smooth_l1", help="distance between value and value target"
-    )
-    normalize_advantage: bool = option(False, help="standardise the advantages of each minibatch")
-    reward_scale: float = option(
-        1.0,
-        help="the losses see reward x reward_scale (value targets near unit scale for long "
-        "episodes); logged and evaluated returns stay unscaled",
-    )
-    obs_norm: bool = option(
-        False,
-        help="running observation normalisation inside actor and critic (its statistics ship "
-        "in the checkpoint)",
-    )
-    train_env: dict[str, Any] = option(
-        default_factory=dict,
-        help="env kwargs over env for the training env only (training-only reward weights)",
-    )
-    terminal_bonus: TerminalBonus | None = option(
-        None, help="training-only reward of the steps that terminate an episode; null: none"
-    )
-    actor: MLPConfig = option(default_factory=MLPConfig, help="the actor's MLP")
-    critic: MLPConfig = option(default_factory=MLPConfig, help="the critic's MLP")
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        require_range(self, ("frames_per_batch", "num_epochs"), 1)
-        require_range(self, ("minibatch_size",), 1, self.frames_per_batch)  # <= frames_per_batch
-        require_range(
-            self, ("lr", "max_grad_norm", "clip_epsilon", "reward_scale"), 0, open_low=True
-        )
-        require_range(self, ("entropy_coeff", "critic_coeff"), 0)
-        require_range(self, ("gamma",), 0, 1, open_low=True)
-        require_range(self, ("lmbda",), 0, 1)
 
 
 def _keys(group: str) -> dict[str, tuple[str, str]]:

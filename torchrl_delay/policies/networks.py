@@ -9,14 +9,10 @@ Example:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
-
 from torch import nn
 from torchrl.modules import MultiAgentMLP
 
-from torchrl_delay.config import option
-from torchrl_delay.policies.trainer import require
+from torchrl_delay.policies.configs import MLPConfig
 
 __all__ = ["ACTIVATIONS", "MLPConfig", "multi_agent_mlp"]
 
@@ -27,24 +23,6 @@ ACTIVATIONS: dict[str, type[nn.Module]] = {
     "elu": nn.ELU,
     "silu": nn.SiLU,
 }
-
-
-@dataclass
-class MLPConfig:
-    """An MLP: hidden layer widths and activation."""
-
-    num_cells: list[int] = option(
-        default_factory=lambda: [256, 256], help="widths of the hidden layers, input to output"
-    )
-    activation: Literal["tanh", "relu", "elu", "silu"] = option(
-        "tanh", help="activation after every hidden layer"
-    )
-
-    def __post_init__(self) -> None:
-        require(
-            len(self.num_cells) >= 1 and all(w >= 1 for w in self.num_cells),
-            f"num_cells must list at least one width >= 1, got {self.num_cells}",
-        )
 
 
 def multi_agent_mlp(

@@ -74,8 +74,6 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Literal
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -90,9 +88,9 @@ from torchrl.objectives import HardUpdate, SoftUpdate, ValueEstimators
 from torchrl.objectives.multiagent import QMixerLoss
 from torchrl.objectives.utils import _select_action_value, distance_loss
 
-from torchrl_delay.config import option
 from torchrl_delay.layouts import get_layout
 from torchrl_delay.policies.checkpoint import group_dims, group_keys, register_policy_builder
+from torchrl_delay.policies.configs import AgentConfig, MixerConfig, QMIXConfig, ShapingConfig
 from torchrl_delay.policies.delay_aware import (
     action_distillation_loss,
     distillation_loss,
@@ -100,8 +98,8 @@ from torchrl_delay.policies.delay_aware import (
     teacher_targets,
 )
 from torchrl_delay.policies.inputs import RecurrentState, add_policy_inputs
-from torchrl_delay.policies.networks import ACTIVATIONS, MLPConfig, multi_agent_mlp
-from torchrl_delay.policies.trainer import Algorithm, TrainConfig, as_config, require, require_range
+from torchrl_delay.policies.networks import ACTIVATIONS, multi_agent_mlp
+from torchrl_delay.policies.trainer import Algorithm, as_config
 
 __all__ = [
     "QMIX",
@@ -126,96 +124,6 @@ __all__ = [
 ]
 
 _ESTIMATORS = {"td0": ValueEstimators.TD0, "td_lambda": ValueEstimators.TDLambda}
-
-
-@dataclass
-class AgentConfig(MLPConfig):
-    """The agent Q network: an MLP, optionally fed a one-hot agent index."""
-
-    agent_id: bool = option(True, help="append a one-hot agent index to each agent's observation")
-    rnn_hidden_dim: int = option(
-        0,
-        help="0: a feed-forward agent; > 0: a recurrent agent (the MLP, then a GRU cell of this "
-        "width, then a linear Q head: pymarl's RNN agent with num_cells [64], rnn_hidden_dim 64)",
-    )
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        require(self.rnn_hidden_dim >= 0, f"rnn_hidden_dim must be >= 0, got {self.rnn_hidden_dim}")
-
-
-@dataclass
-class MixerConfig:
-    """The QMixer's hypernetworks."""
-
-    embed_dim: int = option(32, help="width of the mixing layer")
-
-    def __post_init__(self) -> None:
-        require(self.embed_dim >= 1, f"embed_dim must be >= 1, got {self.embed_dim}")
-
-
-@dataclass
-class ShapingConfig:
-    """Potential-based reward shaping towards a relative-position block (training only)."""
-
-    block: str = option(help="a relative-position block of the task layout, e.g. prey_pos")
-    coeff: float = option(help="the potential is -coeff x the mean distance to the block")
-
-
-@dataclass
-class QMIXConfig(TrainConfig):
-    """QMIX hyperparameters (``configs/qmix_*.yaml`` mirror it field for field)."""
-
-    ALGORITHM = "qmix"
-
-    buffer_episodes: int = option(5000, help="replay capacity in episodes (pymarl buffer_size)")
-    batch_episodes: int = option(32, help="episodes per gradient step (pymarl batch_size)")
-    updates_per_batch: int = option(
-        8, help="gradient steps per collected batch of num_envs episodes"
-    )
-    learning_starts_episodes: int = option(
-        256, help="episodes in the buffer before the first update"
-    )
-    lr: float = option(3e-4, help="Adam learning rate")
-    max_grad_norm: float = option(10.0, help="gradient-norm clipping threshold")
-    gamma: float = option(0.95, help="discount factor, in (0, 1]")
-    value_estimator: Literal["td0", "td_lambda"] = option(
-        "td_lambda", help="the TD target: one-step or TD(lambda) along each episode"
-    )
-    lmbda: float = option(0.6, help="TD(lambda)'s lambda, in [0, 1] (pymarl td_lambda)")
-    loss_function: Literal["l1", "l2", "smooth_l1"] = option(
-        "smooth_l1", help="distance between mixed Q and its target"
-    )
-    double_q: bool = option(True, help="double-DQN target: online argmax, target network's value")
-    reward_scale: float = option(1.0, help="the team reward the loss sees is multiplied by this")
-    shaping: ShapingConfig | None = option(
-        None, help="potential-based reward shaping (training only); null: none"
-    )
-    eps_init: float = option(1.0, help="exploration epsilon at frame 0, in [0, 1]")
-    eps_end: float = option(0.05, help="exploration epsilon after eps_anneal_frames, in [0, 1]")
-    eps_anneal_frames: int = option(300_000, help="env frames of the linear epsilon decay")
-    target_update: Literal["hard", "soft"] = option(
-        "soft", help="hard copies every target_update_interval steps, or soft (Polyak) updates"
-    )
-    target_update_interval: int = option(50, help="gradient steps between hard target updates")
-    target_tau: float = option(0.01, help="Polyak rate of soft target updates, in (0, 1]")
-    agent: AgentConfig = option(
-        default_factory=lambda: AgentConfig(num_cells=[128, 128], activation="relu"),
-        help="the agent Q network",
-    )
-    mixer: MixerConfig = option(default_factory=MixerConfig, help="the mixer")
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        require(len(self.groups) == 1, f"QMIX acts for one group, got {self.group}")
-        self.group = self.groups[0]
-        require_range(self, ("buffer_episodes", "updates_per_batch", "eps_anneal_frames"), 1)
-        require_range(self, ("batch_episodes",), 1, self.buffer_episodes)  # <= buffer_episodes
-        require_range(self, ("target_update_interval",), 1)
-        require_range(self, ("lr", "max_grad_norm", "reward_scale"), 0, open_low=True)
-        require_range(self, ("learning_starts_episodes",), 0)
-        require_range(self, ("gamma", "target_tau"), 0, 1, open_low=True)
-        require_range(self, ("lmbda", "eps_init", "eps_end"), 0, 1)
 
 
 def _keys(group: str) -> dict[str, tuple[str, str]]:

@@ -42,18 +42,16 @@ import csv
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import torch
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, EnvBase, RewardSum
 from torchrl.record.loggers.csv import CSVLogger
 
-from torchrl_delay.config import config_to_dict, load_config, option
-from torchrl_delay.envs import TASKS, make_env
-from torchrl_delay.layouts import get_layout
+from torchrl_delay.config import config_to_dict
+from torchrl_delay.envs import make_env
 from torchrl_delay.policies.checkpoint import (
     git_info,
     group_dims,
@@ -61,9 +59,16 @@ from torchrl_delay.policies.checkpoint import (
     read_meta,
     save_policy,
 )
+from torchrl_delay.policies.configs import (
+    DEFAULT_OUT,
+    PolicyConfig,
+    TrainConfig,
+    as_config,
+    require,
+    require_range,
+)
 from torchrl_delay.policies.delay_aware import (
     DelayInputs,
-    DelayTrainingConfig,
     training_transforms,
 )
 from torchrl_delay.policies.evaluation import FINAL_EVAL_KIND, evaluate_policy, held_out_evaluation
@@ -82,143 +87,6 @@ __all__ = [
     "require_range",
     "write_curve",
 ]
-
-#: where training writes unless told otherwise
-DEFAULT_OUT = Path("outputs/policies")
-
-C = TypeVar("C")
-
-
-def require(condition: bool, message: str) -> None:
-    """Raise ``ValueError(message)`` unless ``condition``: the range checks of the configs.
-
-    Example:
-        >>> require(0.5 > 0, "lr must be > 0")
-        >>> require(float("nan") > 0, "lr must be > 0, got nan")
-        Traceback (most recent call last):
-        ...
-        ValueError: lr must be > 0, got nan
-    """
-    if not condition:
-        raise ValueError(message)
-
-
-def require_range(
-    config, names: tuple[str, ...], low: float, high: float = math.inf, *, open_low: bool = False
-) -> None:
-    """Check that each field ``names`` of ``config`` lies in ``[low, high]`` (``(low, high]``).
-
-    Example:
-        >>> from types import SimpleNamespace
-        >>> require_range(SimpleNamespace(lr=0.0), ("lr",), 0.0, open_low=True)
-        Traceback (most recent call last):
-        ...
-        ValueError: lr must be > 0.0, got 0.0
-    """
-    for name in names:
-        value = getattr(config, name)
-        above = value > low if open_low else value >= low
-        if math.isinf(high):
-            bound = f"{'>' if open_low else '>='} {low}"
-        else:
-            bound = f"in {'(' if open_low else '['}{low}, {high}]"
-        require(above and value <= high, f"{name} must be {bound}, got {value!r}")
-
-
-def as_config(cls: type[C], config: C | Mapping) -> C:
-    """``config`` as a ``cls`` instance: a mapping is read with :func:`~torchrl_delay.config.load_config`."""
-    return config if isinstance(config, cls) else load_config(cls, config)
-
-
-@dataclass
-class PolicyConfig:
-    """The fields of every shipped policy's config: what it acts on and how it is evaluated."""
-
-    ALGORITHM: ClassVar[str] = ""
-
-    task: str = option(help="the task the policy acts in, one of torchrl_delay.envs.TASKS")
-    algorithm: str | None = option(
-        None,
-        help="the algorithm, 'mappo', 'qmix' or 'chase' (picks the trainer); null means the one "
-        "of this config class",
-    )
-    name: str | None = option(
-        None, help="file stem of the shipped policy; null means <algorithm>_<task, / as _>"
-    )
-    env: dict[str, Any] = option(
-        default_factory=dict,
-        help="keyword arguments of torchrl_delay.envs.make_env for training and every evaluation; "
-        "max_steps (the episode length) is required",
-    )
-    group: str | list[str] | None = option(
-        None,
-        help="the agent group(s) the policy acts for; null means every group of the task layout",
-    )
-    final_eval_episodes: int = option(
-        500, help="episodes of the shipped (final, held-out) evaluation on seed eval_seed + 1"
-    )
-    eval_seed: int = option(
-        10_000,
-        help="seed of the model-selection evaluations; the final evaluation uses eval_seed + 1",
-    )
-
-    def __post_init__(self) -> None:
-        require(self.task in TASKS, f"task must be one of {sorted(TASKS)}, got {self.task!r}")
-        if self.algorithm is None:
-            self.algorithm = self.ALGORITHM
-        require(
-            self.algorithm == self.ALGORITHM,
-            f"a {type(self).__name__} has algorithm {self.ALGORITHM!r}, got {self.algorithm!r}",
-        )
-        if self.name is None:
-            self.name = f"{self.algorithm}_{self.task.replace('/', '_')}"
-        max_steps = self.env.get("max_steps")
-        require(
-            isinstance(max_steps, int) and not isinstance(max_steps, bool) and max_steps >= 1,
-            f"env.max_steps (the episode length) must be an integer >= 1, got {max_steps!r}; "
-            "set it, e.g. env: {max_steps: 100}",
-        )
-        if self.group is None:
-            self.group = [g.group for g in get_layout(self.task).groups]
-            if len(self.group) == 1:
-                self.group = self.group[0]
-        require_range(self, ("final_eval_episodes",), 2)
-
-    @property
-    def groups(self) -> list[str]:
-        """``group`` as a list."""
-        return [self.group] if isinstance(self.group, str) else list(self.group)
-
-    @property
-    def max_steps(self) -> int:
-        """The episode length, ``env["max_steps"]``."""
-        return int(self.env["max_steps"])
-
-
-@dataclass
-class TrainConfig(PolicyConfig):
-    """The fields of the shared training loop (:class:`Trainer`); each algorithm adds its own."""
-
-    seed: int = option(0, help="seed of the networks, the training env and the collection")
-    num_envs: int = option(32, help="batched training envs the collector steps together")
-    total_frames: int = option(
-        1_000_000, help="env frames (steps x envs) of the run, resumed runs included"
-    )
-    eval_every: int = option(5, help="iterations between deterministic model-selection evaluations")
-    eval_episodes: int = option(
-        100, help="episodes of each model-selection evaluation (seed eval_seed)"
-    )
-    num_threads: int = option(1, help="torch CPU threads of the training process")
-    delay_training: DelayTrainingConfig | None = option(
-        None,
-        help="train under delay (DR, + history/ages, + distillation; "
-        "torchrl_delay.policies.delay_aware); null: the delay-free policy",
-    )
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        require_range(self, ("num_envs", "eval_episodes"), 2)
-        require_range(self, ("total_frames", "eval_every", "num_threads"), 1)
 
 
 class Algorithm(abc.ABC):

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import torch
 
+from torchrl_delay._utils import check_state_values
 from torchrl_delay.layouts.base import GroupLayout, ObservationLayout, identity_differences
 from torchrl_delay.layouts.registry import available_layouts, get_layout
 from torchrl_delay.world_model.data import resolve_group
@@ -116,6 +117,12 @@ def save_world_model(
 
 def read_checkpoint(path: str | os.PathLike) -> dict:
     """The raw checkpoint dict (``weights_only=True``), with the format and version checked."""
+    if os.path.isfile(path) and os.path.getsize(path) == 0:
+        raise WorldModelCheckpointError(
+            f"{path}: the file is empty (0 bytes): it was not written completely (an interrupted "
+            "save, copy or download). Write it again with save_world_model or "
+            "torchrl-delay-train-world-model."
+        )
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
@@ -163,16 +170,17 @@ def _compare_layout(path, ckpt: dict, g: GroupLayout) -> None:
 MIN_SCALE = 1e-6
 
 
-def _check_state(path, state: dict) -> None:
-    """Every stored tensor finite; normalisation scales positive and not vanishing; ``q >= 0``."""
-    for name, value in state.items():
-        if not isinstance(value, torch.Tensor):
-            raise WorldModelCheckpointError(f"{path}: state entry {name!r} is not a tensor.")
-        if value.is_floating_point() and not torch.isfinite(value).all():
-            raise WorldModelCheckpointError(
-                f"{path}: {name!r} holds NaN or inf values; the checkpoint is corrupt or its "
-                "training diverged. Retrain the world model."
-            )
+def _check_state(path, state: dict, reference: dict | None = None) -> None:
+    """Every stored tensor finite and of a dtype the model takes exactly (with ``reference``, the
+    model's own state dict: see :func:`~torchrl_delay._utils.check_state_values`); normalisation
+    scales positive and not vanishing; ``q >= 0``."""
+    problems = check_state_values(state, reference)
+    if problems:
+        raise WorldModelCheckpointError(
+            f"{path}: the stored weights cannot be used: " + "; ".join(problems) + ". The "
+            "checkpoint is corrupt, its training diverged or it was written from another model. "
+            "Retrain the world model."
+        )
     for name in ("x_std", "delta_std", "context_std"):
         value = state.get(name)
         if value is not None and value.numel() and (value < MIN_SCALE).any():
@@ -207,9 +215,11 @@ def load_world_model(
             registered task's layout (``get_layout(task)``) is compared too.
 
     Raises:
-        WorldModelCheckpointError: not a checkpoint, another format version, another task label,
-            other block dimensions or another layout; the message says what differs and how to fix
-            it.
+        WorldModelCheckpointError: not a checkpoint (an empty or unreadable file included), another
+            format version, another task label, other block dimensions or another layout, NaN or
+            infinite weights, integer weights or a precision the model cannot hold exactly (the
+            rules of :func:`~torchrl_delay.policies.load_policy`), or weights that do not fit the
+            stored configuration; the message says what differs and how to fix it.
     """
     if isinstance(layout, str):
         raise TypeError(
@@ -238,16 +248,22 @@ def load_world_model(
     config = ckpt["config"]
     # a checkpoint without context_dim is a per-block model (no context buffers): context_dim 0
     context_dim = int(config.get("context_dim", 0))
-    model = GRUWorldModel(
-        config["block_sizes"],
-        hidden_size=config["hidden_size"],
-        num_layers=config["num_layers"],
-        context_dim=context_dim,
-        known_inputs=config.get("known_inputs"),  # absent: ("local",) for a context model
-        joint=bool(config.get("joint", False)),  # absent: a per-block model
-    )
+    try:
+        model = GRUWorldModel(
+            config["block_sizes"],
+            hidden_size=config["hidden_size"],
+            num_layers=config["num_layers"],
+            context_dim=context_dim,
+            known_inputs=config.get("known_inputs"),  # absent: ("local",) for a context model
+            joint=config.get("joint", False),  # absent: a per-block model
+        )
+    except (TypeError, ValueError) as err:
+        raise WorldModelCheckpointError(
+            f"{path}: the stored configuration {config} is not a valid GRUWorldModel ({err}); "
+            "retrain the world model or write it again with save_world_model."
+        ) from None
     state = dict(ckpt["state_dict"])
-    _check_state(path, state)
+    _check_state(path, state, model.state_dict())
     if not context_dim:
         state.setdefault("context_mean", torch.zeros(0))
         state.setdefault("context_std", torch.ones(0))
@@ -255,7 +271,9 @@ def load_world_model(
         model.load_state_dict(state)
     except RuntimeError as err:
         raise WorldModelCheckpointError(
-            f"{path}: the weights do not fit the stored configuration {config} ({err})."
+            f"{path}: the weights do not fit the stored configuration {config} ({err}). The "
+            "configuration and the weights were written by different models: write the checkpoint "
+            "again with save_world_model, or retrain the world model."
         ) from err
     model.metadata = ckpt.get("metadata", {})
     model.layout_identity = ckpt["layout"]

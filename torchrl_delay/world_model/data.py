@@ -57,7 +57,6 @@ import functools
 import math
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -70,12 +69,12 @@ from tqdm.auto import tqdm
 
 from torchrl_delay._utils import iter_transforms, key_tuple
 from torchrl_delay.channel import DelayChannel, FixedDelay
-from torchrl_delay.config import option
 from torchrl_delay.envs.resolve import is_callable_spec, resolve_env_factory, resolve_layout
 from torchrl_delay.filtering.models import action_classes, encode_action
 from torchrl_delay.filtering.transform import StreamLayout
 from torchrl_delay.layouts import get_layout
 from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
+from torchrl_delay.world_model.configs import StreamDataConfig
 
 __all__ = [
     "StreamDataConfig",
@@ -401,36 +400,6 @@ def make_stream_buffer(transitions: TensorDictBase, sampler=None) -> TensorDictR
     return buffer
 
 
-@dataclass
-class StreamDataConfig:
-    """How much delay-free data :func:`collect_streams` collects (``data:`` in
-    ``configs/world_model/*.yaml``).
-
-    Example:
-        >>> StreamDataConfig(frames=1000, num_envs=10).max_steps
-        100
-    """
-
-    num_envs: int = option(200, help="parallel envs (the VMAS batch, or mpe2/MaMuJoCo instances)")
-    frames: int = option(
-        120_000,
-        help="env steps collected in total (summed over envs), rounded up to whole batches of "
-        "num_envs * max_steps",
-    )
-    max_steps: int = option(100, help="episode length in env steps")
-    keep_last_fraction: float = option(
-        1.0, help="keep only this last fraction of the collected time steps, in (0, 1]"
-    )
-    seed: int = option(0, help="seed of the envs and of the torch RNG (random actions)")
-
-    def __post_init__(self) -> None:
-        for name in ("num_envs", "frames", "max_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 < self.keep_last_fraction <= 1.0:
-            raise ValueError(f"keep_last_fraction must be in (0, 1], got {self.keep_last_fraction}")
-
-
 def _has_channel(env: EnvBase) -> bool:
     return any(isinstance(t, DelayChannel) for t in iter_transforms(env))
 
@@ -537,7 +506,8 @@ def collect_streams(
                 f"the env factory {factory!r} returned a {type(env).__name__}, not a TorchRL env."
             )
     if not _has_channel(env):
-        env = TransformedEnv(env, DelayChannel(layout, FixedDelay(0), emit_packets=False))
+        channel = DelayChannel(layout, FixedDelay(0), emit_packets=False)
+        env = TransformedEnv(env, channel, auto_unwrap=False)  # no nesting warning
     return _collect(
         env,
         g,

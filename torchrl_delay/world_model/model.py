@@ -62,6 +62,7 @@ import torch.nn.functional as F
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from torchrl_delay._utils import check_bool
 from torchrl_delay.filtering.models import KNOWN_INPUTS, TransitionModel
 
 __all__ = ["STD_FLOOR", "GRUWorldModel", "pack_segments"]
@@ -132,7 +133,7 @@ class GRUWorldModel(TransitionModel):
             )
         self.known_inputs = parts
         self.block_sizes = tuple(sizes)
-        self.joint = bool(joint)
+        self.joint = check_bool(joint, "joint", "GRUWorldModel")
         self.k, self.d = (1, sum(sizes)) if self.joint else (len(sizes), max(sizes))
         self.hidden_size, self.num_layers = int(hidden_size), int(num_layers)
         valid = torch.zeros(self.k, self.d, dtype=torch.bool)
@@ -167,6 +168,81 @@ class GRUWorldModel(TransitionModel):
             "known_inputs": list(self.known_inputs),
             "joint": self.joint,
         }
+
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        """:meth:`torch.nn.Module.load_state_dict`, with a state dict of another configuration named.
+
+        A state dict whose tensors have other shapes (a joint model's into a per-block one or the
+        reverse, another hidden size, number of layers, context width or other blocks) raises a
+        ``RuntimeError`` that says which setting differs and how to build a model that takes it,
+        instead of torch's list of size mismatches.
+        """
+        own = self.state_dict()
+        mismatched = [
+            k
+            for k, v in state_dict.items()
+            if k in own and isinstance(v, torch.Tensor) and tuple(v.shape) != tuple(own[k].shape)
+        ]
+        layers = sum(1 for k in state_dict if k.startswith("gru.weight_ih_l"))
+        if mismatched or (strict and layers and layers != self.num_layers):
+            raise RuntimeError(self._describe_mismatch(state_dict, mismatched, layers))
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
+
+    def _describe_mismatch(self, state_dict, mismatched: list[str], layers: int) -> str:
+        """The settings of the model a state dict comes from, where they differ from this one's."""
+        diffs = []
+        valid = state_dict.get("valid")
+        n, c = len(self.block_sizes), sum(self.block_sizes)
+        if isinstance(valid, torch.Tensor) and valid.ndim == 2:
+            k, d = valid.shape
+            saved_joint = k == 1 and n > 1 and d == c
+            saved_blocks = k == n and n > 1 and d == max(self.block_sizes)
+            if saved_joint and not self.joint:
+                diffs.append(
+                    f"the state dict is of a joint model (one stream per receiver, statistics "
+                    f"[1, {c}]) and this model is per-block (joint=False, [{self.k}, {self.d}]): "
+                    "build it with joint=True"
+                )
+            elif saved_blocks and self.joint:
+                diffs.append(
+                    f"the state dict is of a per-block model (one stream per block, statistics "
+                    f"[{k}, {d}]) and this model is joint (joint=True, [1, {c}]): build it with "
+                    "joint=False"
+                )
+            elif (k, d) != (self.k, self.d):
+                diffs.append(
+                    f"block statistics [K, D]: state dict [{k}, {d}], model [{self.k}, {self.d}] "
+                    f"(block_sizes {list(self.block_sizes)}, joint={self.joint}): build it with "
+                    "the block sizes of the layout the state dict was trained for"
+                )
+        w_hh = state_dict.get("gru.weight_hh_l0")
+        if isinstance(w_hh, torch.Tensor) and w_hh.ndim == 2 and w_hh.shape[1] != self.hidden_size:
+            diffs.append(
+                f"hidden_size: state dict {w_hh.shape[1]}, model {self.hidden_size}: build it with "
+                f"hidden_size={w_hh.shape[1]}"
+            )
+        if layers and layers != self.num_layers:
+            diffs.append(
+                f"num_layers: state dict {layers}, model {self.num_layers}: build it with "
+                f"num_layers={layers}"
+            )
+        ctx = state_dict.get("context_mean")
+        if isinstance(ctx, torch.Tensor) and ctx.ndim == 1 and ctx.numel() != self.context_dim:
+            diffs.append(
+                f"context_dim: state dict {ctx.numel()}, model {self.context_dim}: build it with "
+                f"context_dim={ctx.numel()} (and its known_inputs)"
+            )
+        if not diffs:
+            own = self.state_dict()
+            diffs = [
+                f"{k}: state dict {list(state_dict[k].shape)}, model {list(own[k].shape)}"
+                for k in mismatched
+            ]
+        return (
+            "GRUWorldModel.load_state_dict: the state dict comes from a model of another "
+            "configuration; " + "; ".join(diffs) + ". A checkpoint written by save_world_model "
+            "stores its configuration: load it with load_world_model."
+        )
 
     @property
     def hidden_dim(self) -> int:

@@ -46,8 +46,6 @@ from __future__ import annotations
 import copy
 import math
 import time
-from dataclasses import dataclass
-from typing import Literal
 
 import torch
 from tensordict import TensorDictBase
@@ -56,9 +54,9 @@ from torchrl.data.replay_buffers import SliceSampler
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
-from torchrl_delay.config import option
 from torchrl_delay.filtering.transform import StreamLayout
 from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
+from torchrl_delay.world_model.configs import WorldModelTrainConfig
 from torchrl_delay.world_model.data import resolve_group
 from torchrl_delay.world_model.model import GRUWorldModel, pack_segments
 
@@ -257,87 +255,6 @@ def open_loop_by_block(
 def _mean_valid(value: torch.Tensor, model: GRUWorldModel, count: torch.Tensor) -> float:
     mask = model.valid & (count > 0).unsqueeze(-1)
     return float(value[mask].mean()) if bool(mask.any()) else float("nan")
-
-
-@dataclass
-class WorldModelTrainConfig:
-    """Hyperparameters of :func:`train_world_model` (mirrored by ``train:`` in
-    ``configs/world_model/*.yaml``).
-
-    Example:
-        >>> WorldModelTrainConfig(epochs=2).slice_len
-        32
-        >>> WorldModelTrainConfig(open_loop_steps=40)
-        Traceback (most recent call last):
-        ...
-        ValueError: open_loop_steps must be in [0, slice_len) = [0, 32), got 40
-    """
-
-    hidden_size: int = option(64, help="GRU hidden units (a new model only)")
-    num_layers: int = option(1, help="stacked GRU layers (a new model only)")
-    context: bool = option(
-        False,
-        help="a new model also reads the receiver context ('stream', 'context') of the data "
-        "(collected with context=True); see torchrl_delay.filtering.models",
-    )
-    actions: bool = option(
-        False,
-        help="a new model also reads the receiver's executed actions from ('stream', 'context') "
-        "(collected with actions=True, after the local features when context is also set)",
-    )
-    joint: bool = option(
-        False,
-        help="a new model is a joint receiver model: one stream per receiver holding every block "
-        "(data collected with joint=True); see torchrl_delay.world_model.model",
-    )
-    epochs: int = option(15, help="maximum number of epochs")
-    steps_per_epoch: int | None = option(
-        None, help="batches per epoch; null: as many as cover the training transitions once"
-    )
-    slice_len: int = option(32, help="steps of each sub-trajectory of a batch")
-    num_slices: int = option(64, help="sub-trajectories per batch")
-    lr: float = option(3e-3, help="Adam learning rate, decayed by a cosine to 5 % of it")
-    weight_decay: float = option(0.0, help="Adam weight decay")
-    grad_clip: float = option(1.0, help="gradient-norm clip; 0 turns clipping off")
-    val_fraction: float = option(0.2, help="share of env-level episodes held out for validation")
-    patience: int = option(
-        5, help="early stopping: epochs without a relative improvement of min_delta"
-    )
-    min_delta: float = option(1e-3, help="relative improvement of the selection metric that counts")
-    open_loop_steps: int = option(
-        0,
-        help="if > 0, each slice's last open_loop_steps steps are also rolled out open-loop and "
-        "their error (normalised, divided by the step count) is added to the loss; 0 is the "
-        "paper's one-step objective",
-    )
-    open_loop_weight: float = option(1.0, help="weight of the open-loop term of the loss")
-    open_loop_horizon: int = option(
-        12, help="horizon of the validation open-loop RMSE logged each epoch"
-    )
-    select_on: Literal["one_step", "open_loop"] = option(
-        "one_step",
-        help="metric for early stopping and the kept epoch: one_step (validation nMSE) or "
-        "open_loop (validation open-loop RMSE at open_loop_horizon)",
-    )
-    seed: int = option(0, help="seeds the split, the initialisation and the sampling")
-
-    def __post_init__(self) -> None:
-        if self.select_on not in ("one_step", "open_loop"):
-            raise ValueError(f"select_on must be 'one_step' or 'open_loop', got {self.select_on!r}")
-        for name in ("hidden_size", "num_layers", "epochs", "slice_len", "num_slices", "patience"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.steps_per_epoch is not None and self.steps_per_epoch < 1:
-            raise ValueError(f"steps_per_epoch must be >= 1 or null, got {self.steps_per_epoch}")
-        if not 0 <= self.open_loop_steps < self.slice_len:
-            raise ValueError(
-                f"open_loop_steps must be in [0, slice_len) = [0, {self.slice_len}), "
-                f"got {self.open_loop_steps}"
-            )
-        if not 0.0 <= self.val_fraction < 1.0:
-            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
-        if self.lr <= 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
 
 
 def train_world_model(
