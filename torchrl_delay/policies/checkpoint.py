@@ -41,6 +41,7 @@ Example:
 from __future__ import annotations
 
 import datetime
+import importlib
 import json
 import subprocess
 from collections.abc import Callable, Mapping
@@ -76,6 +77,14 @@ Builder = Callable[[Any, EnvBase], TensorDictModule]
 
 #: algorithm -> (builder ``(config, env) -> module``, config dataclass or ``None`` for a plain dict)
 _BUILDERS: dict[str, tuple[Builder, type | None]] = {}
+
+#: the package's own builders, registered by their modules (imported on first need, so that
+#: importing the package does not import every trainer)
+_BUILTIN_BUILDERS = {
+    "mappo": "torchrl_delay.policies.mappo",
+    "qmix": "torchrl_delay.policies.qmix",
+    "chase": "torchrl_delay.policies.heuristic",
+}
 
 _REQUIRED_META = ("task", "algorithm", "config")
 
@@ -328,6 +337,8 @@ def load_policy(
             f"Checkpoint {pt} is a policy for task {ck_task!r}, not {task!r}; pass a checkpoint "
             f"of {task!r} (see artifacts/policies/*.json)."
         )
+    if algorithm not in _BUILDERS and algorithm in _BUILTIN_BUILDERS:
+        importlib.import_module(_BUILTIN_BUILDERS[algorithm])  # registers its builder
     if algorithm not in _BUILDERS:
         raise PolicyCheckpointError(
             f"Checkpoint {js} names algorithm {algorithm!r}, which has no policy builder; known: "
