@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["PREYS", "PREY_WEIGHTS", "PretrainedPrey"]
+__all__ = ["PREYS", "PREY_WEIGHTS", "PretrainedPrey", "make_tag_env"]
 
 #: The shipped weights of EPyMARL's pretrained ``simple_tag`` prey (policy network only).
 PREY_WEIGHTS = Path(__file__).resolve().parent / "assets" / "epymarl_tag_prey.pt"
@@ -164,3 +164,23 @@ def _read_state(path: Path) -> dict[str, np.ndarray]:
         if state[key].shape != (dims[0],):
             raise ValueError(f"{path}: {key} has shape {state[key].shape}, expected ({dims[0]},).")
     return state
+
+
+def make_tag_env(num_envs: int = 1, seed: int | None = None, max_steps: int = 25, **kwargs):
+    """``make_env("mpe/simple_tag_v3", prey="pretrained", ...)``: Tag against EPyMARL's prey.
+
+    The env factory that configs name as ``env: torchrl_delay.envs.prey:make_tag_env`` (with
+    ``task: mpe/simple_tag_v3`` for the layout and the labels), so the experiment runner, the
+    world-model data collection and the evaluations play Tag against the pretrained prey.
+
+    Example:
+        >>> env = make_tag_env(num_envs=2, seed=0, max_steps=5)
+        >>> env.rollout(5)["next", "adversary", "reward"].shape
+        torch.Size([2, 5, 3, 1])
+    """
+    from torchrl_delay.envs.factory import make_env
+
+    kwargs.setdefault("prey", "pretrained")
+    return make_env(
+        "mpe/simple_tag_v3", num_envs=num_envs, seed=seed, max_steps=max_steps, **kwargs
+    )
