@@ -1,8 +1,9 @@
 """The README and ``docs/`` say what the code does: their examples run and their commands exist.
 
 * Every ```` ```python ```` block of ``README.md`` and of ``docs/*.md`` runs as written, in order, one
-  namespace per file, from the repository root (a failure names the file and the block's line; the
-  traceback's line numbers are the markdown file's).
+  namespace per file, from the repository root with the root on ``sys.path`` (as in ``python``
+  started there; a failure names the file and the block's line; the traceback's line numbers are
+  the markdown file's).
 * Every command of a ```` ```bash ```` block names files that exist, pip extras that
   ``pyproject.toml`` declares, console scripts it installs, and options that the named script
   accepts (checked against its ``--help``).
@@ -60,6 +61,9 @@ def test_python_blocks_run(page, monkeypatch, capsys):
     if not blocks:
         pytest.skip(f"{page.name} has no python block")
     monkeypatch.chdir(ROOT)
+    # as in `python` started in the root (the pages say so): the root is on sys.path, so the blocks
+    # import the example scripts as the package `examples`
+    monkeypatch.syspath_prepend(str(ROOT))
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     namespace: dict = {"__name__": f"markdown_{page.stem}"}
     name = str(page.relative_to(ROOT))
