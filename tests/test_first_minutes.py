@@ -258,7 +258,9 @@ def _setup(venv: Path, **env) -> None:
 
 
 def _pip_calls(log: Path) -> int:
-    return sum("pip install" in line for line in log.read_text().splitlines()) if log.exists() else 0
+    return (
+        sum("pip install" in line for line in log.read_text().splitlines()) if log.exists() else 0
+    )
 
 
 def test_setup_skips_the_installs_of_a_set_up_venv(tmp_path):
