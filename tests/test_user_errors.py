@@ -250,6 +250,21 @@ def test_set_seed_on_a_plain_transformed_env_warns_once_with_the_fix():
     assert not torch.equal(ages[0], ages[1])
 
 
+def test_an_unseeded_channel_follows_the_seed_a_parallel_env_worker_gets():
+    """A ParallelEnv worker answers ``set_seed(s)`` with ``torch.manual_seed(s)`` and then
+    ``env.set_seed(s)`` (torchrl 0.15); done here in-process, on envs built before it."""
+
+    def worker_run(seed):
+        env = _channel_env()
+        torch.manual_seed(seed)
+        env.set_seed(seed)
+        return env.rollout(8)["next", "agents", "block_age"]
+
+    first, other, again = worker_run(0), worker_run(1), worker_run(0)
+    assert not torch.equal(first, other)
+    assert torch.equal(first, again)
+
+
 # --------------------------------------------------------------------------------- 8: seeds
 @pytest.mark.parametrize(
     ("cls", "data", "key"),

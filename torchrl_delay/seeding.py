@@ -17,17 +17,22 @@ draw unrelated streams, and the base env is seeded exactly as torchrl does it.
 import, because a library must not change how torchrl behaves for the rest of the process; the price
 is one name to use instead of ``TransformedEnv`` when the env should seed its transforms.
 
-A random transform that was never seeded (no ``seed=``, no :meth:`SeededTransform.set_seed`) and
-sits in a plain ``TransformedEnv`` (one whose ``set_seed`` cannot reach it) warns at its first reset,
-once, naming the three ways to seed it: ``env.set_seed(s)`` there would seed the base env only and
-two seeds would give the same delays. In a ``SerialEnv`` / ``ParallelEnv`` each worker's transform
-warns (a worker's warning goes to its own stderr).
+A transform given no seed draws one from torch's global RNG at its first reset (so
+``torch.manual_seed`` makes a run reproducible even when no seed is ever given). In a
+``ParallelEnv`` worker that follows ``env.set_seed``: torchrl's worker calls ``torch.manual_seed``
+with the worker's seed before seeding its env. Anywhere else a random transform that was never
+seeded (no ``seed=``, no :meth:`SeededTransform.set_seed`) and sits in a plain ``TransformedEnv``
+(whose ``set_seed`` cannot reach it) warns at its first reset, once, naming the three ways to seed
+it: ``env.set_seed(s)`` there seeds the base env only, and two seeds would give the same draws. In a
+``SerialEnv`` each worker's transform warns.
 
 *Decision*: a warning, not a seed taken from the base env, because torchrl 0.15 calls no transform
 at ``set_seed`` (``TransformedEnv.set_seed`` forwards to the base env, ``_set_seed`` is unused) and
 the base env keeps no record of its seed, so the transform cannot see that it was seeded; swapping
 the class of the user's env or patching its methods would be the kind of hidden change to torchrl's
-behaviour this module avoids.
+behaviour this module avoids. The default seed is drawn at the first reset rather than at
+construction because the global RNG is the one seed torchrl does hand every ``ParallelEnv`` worker
+(whose warnings torchrl silences).
 
 Example:
     >>> from torchrl.envs.libs.vmas import VmasEnv
@@ -71,9 +76,8 @@ class SeededTransform(Transform):
 
     def __init__(self, *args, seed: int | None = None, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        # Default seed: drawn from torch's global RNG, so `torch.manual_seed` makes runs reproducible
-        # even when no seed is ever given.
-        self._seed = int(torch.randint(0, 2**62, (), generator=None)) if seed is None else int(seed)
+        # No seed: one is drawn from torch's global RNG at the first reset (see the module docstring)
+        self._seed = None if seed is None else int(seed)
         self.seed_version = 0
         self._seeded = seed is not None  # given a seed (seed= or set_seed), not the default one
         self._unseeded_warned = False
@@ -84,8 +88,10 @@ class SeededTransform(Transform):
         return True
 
     def _reset_env_preprocess(self, tensordict):
-        if not self._seeded and not self._unseeded_warned:
-            self._warn_unseeded()
+        if not self._seeded:
+            _ = self.seed  # the default seed, drawn before the base env's reset touches the RNG
+            if not self._unseeded_warned:
+                self._warn_unseeded()
         return super()._reset_env_preprocess(tensordict)
 
     def _warn_unseeded(self) -> None:
@@ -97,8 +103,8 @@ class SeededTransform(Transform):
         warnings.warn(
             f"{type(self).__name__} was never seeded and sits in a {type(env).__name__}, whose "
             "set_seed seeds the base env only (torchrl has no transform seeding hook): env.set_seed "
-            "does not change its random draws (its seed comes from torch's global RNG at "
-            f"construction). Pass seed= to {type(self).__name__}, build the env as "
+            "does not change its random draws (its seed comes from torch's global RNG at its "
+            f"first reset). Pass seed= to {type(self).__name__}, build the env as "
             "torchrl_delay.SeededTransformedEnv(base, transforms) (its set_seed seeds them), or "
             "call torchrl_delay.seed_transforms(env, seed).",
             UserWarning,
@@ -107,7 +113,10 @@ class SeededTransform(Transform):
 
     @property
     def seed(self) -> int:
-        """The transform's current seed."""
+        """The transform's current seed (without one given, drawn from torch's global RNG when first
+        needed: at the first reset)."""
+        if self._seed is None:
+            self._seed = int(torch.randint(0, 2**62, (), generator=None))
         return self._seed
 
     def set_seed(self, seed: int) -> None:
