@@ -45,10 +45,13 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import TYPE_CHECKING
 
 import torch
-from tensordict.utils import NestedKey
-from torchrl.data import Composite, TensorSpec
+
+if TYPE_CHECKING:  # annotations only: a layout is built and read without importing torchrl
+    from tensordict.utils import NestedKey
+    from torchrl.data import Composite, TensorSpec
 
 __all__ = [
     "Block",
