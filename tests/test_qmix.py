@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -214,3 +215,75 @@ def test_potential_shaping_adds_gamma_phi_next_minus_phi():
     torch.testing.assert_close(shaped["next", "reward"], expected)
     with pytest.raises(ValueError, match="not in"):
         distance_potential("mpe/simple_tag_v3", "adversary", "prey", 0.5)
+
+
+def test_two_layer_hypernetworks_are_pymarls_and_mix_monotonically():
+    """``mixer.hypernet_layers: 2``: |W1(s)| and |w2(s)| from a ReLU hidden layer of
+    ``hypernet_embed`` units (pymarl's mixer); the mixed value never decreases in any agent's Q."""
+    from torchrl_delay.policies.qmix import HyperQMixer
+
+    config = {**TINY, "mixer": {"embed_dim": 8, "hypernet_layers": 2, "hypernet_embed": 12}}
+    env = make_env(TASK, num_envs=2, seed=0, max_steps=5)
+    mixer = make_loss_module(config, env).mixer_network.module
+    assert isinstance(mixer, HyperQMixer)
+    assert [m.out_features for m in mixer.hyper_w_1 if isinstance(m, torch.nn.Linear)] == [12, 24]
+    assert [m.out_features for m in mixer.hyper_w_final if isinstance(m, torch.nn.Linear)] == [
+        12,
+        8,
+    ]
+    torch.manual_seed(0)
+    state = 3.0 * torch.randn(64, 3, 18)
+    q = torch.randn(64, 3, 1, requires_grad=True)
+    mixer(q, state).sum().backward()
+    assert (q.grad >= 0).all()  # monotonic in every agent's value
+    plain = make_loss_module(TINY, env).mixer_network.module
+    assert type(plain).__name__ == "QMixer" and isinstance(plain.hyper_w_1, torch.nn.Linear)
+
+
+def test_reward_standardisation_is_a_running_mean_and_std(tmp_path):
+    """``standardise_rewards``: the loss sees (r - running mean) / running std, the statistics
+    accumulated over every sampled batch (pymarl's RunningMeanStd), and they resume."""
+    from torchrl_delay.policies.qmix import RewardStandardiser
+
+    torch.manual_seed(0)
+    norm = RewardStandardiser()
+    batches = [2.0 * torch.randn(8, 25, 1) - 3.0 for _ in range(4)]
+    outs = [norm(b) for b in batches]
+    seen = torch.cat([b.reshape(-1) for b in batches]).double()
+    assert float(norm.mean) == pytest.approx(float(seen.mean()), rel=1e-3)
+    assert float(norm.var) == pytest.approx(float(seen.var(unbiased=False)), rel=1e-3)
+    expected = (batches[-1] - norm.mean) / norm.var.sqrt()
+    torch.testing.assert_close(outs[-1], expected.float())
+    config = {**TINY, "name": "tiny_std", "standardise_rewards": True}
+    train_qmix(config, tmp_path, verbose=False)
+    state = torch.load(tmp_path / "tiny_std_train_state.pt", weights_only=False)
+    stats = state["algorithm"]["reward_norm"]
+    assert float(stats["count"]) > 100  # updated with the sampled batches: 4 updates x 4 x 25
+
+
+def test_td_lambda_target_is_pymarls_lambda_return():
+    """The loss's TD(λ) target: G_t = r_t + γ((1 - λ) V_{t+1} + λ G_{t+1}), cut where an episode ends
+    (one-step bootstrap at a time limit, no bootstrap where terminated): pymarl's
+    ``build_td_lambda_targets``."""
+    torch.manual_seed(0)
+    env = make_env(TASK, num_envs=2, seed=0, max_steps=25)
+    loss = make_loss_module({**TINY, "gamma": 0.9, "lmbda": 0.6}, env)
+    b, t, g, lam = 4, 25, 0.9, 0.6
+    reward, value = torch.randn(b, t, 1), torch.randn(b, t, 1)
+    done = torch.zeros(b, t, 1, dtype=torch.bool)
+    done[:, -1] = True
+    done[1, 10] = True  # a row spanning two episodes
+    terminated = torch.zeros_like(done)
+    terminated[2, -1] = True
+    td = TensorDict({"next": {"reward": reward, "done": done, "terminated": terminated}}, [b, t])
+    target = loss.value_estimator.value_estimate(td, next_value=value)
+    expected = torch.zeros(b, t, 1)
+    for row in range(b):
+        for step in reversed(range(t)):
+            boot = 0.0 if terminated[row, step] else value[row, step]
+            if done[row, step]:
+                expected[row, step] = reward[row, step] + g * boot
+            else:
+                mix = (1 - lam) * boot + lam * expected[row, step + 1]
+                expected[row, step] = reward[row, step] + g * mix
+    torch.testing.assert_close(target, expected)

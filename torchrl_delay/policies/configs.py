@@ -340,9 +340,19 @@ class MixerConfig:
     """The QMixer's hypernetworks."""
 
     embed_dim: int = option(32, help="width of the mixing layer")
+    hypernet_layers: int = option(
+        1,
+        help="layers of the hypernetworks of the mixing weights: 1 (linear in the state, TorchRL's "
+        "QMixer) or 2 (hypernet_embed hidden units and a ReLU, pymarl's hypernet_layers 2)",
+    )
+    hypernet_embed: int = option(64, help="hidden width of 2-layer hypernetworks (pymarl's 64)")
 
     def __post_init__(self) -> None:
         require(self.embed_dim >= 1, f"embed_dim must be >= 1, got {self.embed_dim}")
+        require(
+            self.hypernet_layers in (1, 2), f"hypernet_layers is 1 or 2, got {self.hypernet_layers}"
+        )
+        require(self.hypernet_embed >= 1, f"hypernet_embed must be >= 1, got {self.hypernet_embed}")
 
 
 @dataclass
@@ -379,6 +389,11 @@ class QMIXConfig(TrainConfig):
     )
     double_q: bool = option(True, help="double-DQN target: online argmax, target network's value")
     reward_scale: float = option(1.0, help="the team reward the loss sees is multiplied by this")
+    standardise_rewards: bool = option(
+        False,
+        help="the loss sees (reward - running mean) / running std, the statistics updated on every "
+        "sampled batch (pymarl's standardise_rewards)",
+    )
     shaping: ShapingConfig | None = option(
         None, help="potential-based reward shaping (training only); null: none"
     )

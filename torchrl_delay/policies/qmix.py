@@ -106,10 +106,12 @@ __all__ = [
     "AgentConfig",
     "AgentQNetwork",
     "DoubleQMixerLoss",
+    "HyperQMixer",
     "MixerConfig",
     "QMIXConfig",
     "RecurrentAgentQNetwork",
     "RecurrentQMixerLoss",
+    "RewardStandardiser",
     "ShapingConfig",
     "build_actor",
     "build_exploration_policy",
@@ -433,6 +435,75 @@ class RecurrentQMixerLoss(DoubleQMixerLoss):
         return self._td_loss(tensordict, chosen, next_value)
 
 
+class HyperQMixer(QMixer):
+    """:class:`~torchrl.modules.models.multiagent.QMixer` with pymarl's two-layer hypernetworks.
+
+    TorchRL's QMixer computes the mixing weights ``|W1(s)|`` and ``|w2(s)|`` with one linear layer of
+    the state; pymarl/epymarl/RDC's QMIX (``hypernet_layers: 2, hypernet_embed: 64``) puts a hidden
+    layer of ``hypernet_embed`` units and a ReLU in between. The biases (``b1`` linear, ``V(s)``
+    two-layer), the absolute values, the ELU and the mixing itself are the parent's.
+
+    Example:
+        >>> mixer = HyperQMixer(state_shape=(3, 18), mixing_embed_dim=8, n_agents=3, hypernet_embed=16)
+        >>> mixer(torch.zeros(5, 3, 1), torch.zeros(5, 3, 18)).shape
+        torch.Size([5, 1])
+    """
+
+    def __init__(self, state_shape, mixing_embed_dim: int, n_agents: int, hypernet_embed: int = 64):
+        super().__init__(
+            state_shape=state_shape,
+            mixing_embed_dim=mixing_embed_dim,
+            n_agents=n_agents,
+            device="cpu",
+        )
+        self.hyper_w_1 = nn.Sequential(
+            nn.Linear(self.state_dim, hypernet_embed),
+            nn.ReLU(),
+            nn.Linear(hypernet_embed, self.embed_dim * self.n_agents),
+        )
+        self.hyper_w_final = nn.Sequential(
+            nn.Linear(self.state_dim, hypernet_embed),
+            nn.ReLU(),
+            nn.Linear(hypernet_embed, self.embed_dim),
+        )
+
+
+class RewardStandardiser(nn.Module):
+    """Running mean and variance of the team reward; :meth:`__call__` updates them with a batch and
+    returns the batch standardised (pymarl's ``standardise_rewards``: its ``RunningMeanStd``, the
+    parallel Welford update from a count of ``1e-4``, applied to each sampled training batch).
+
+    The statistics are buffers of this module; :class:`QMIX` saves them with the resume state.
+
+    Example:
+        >>> norm = RewardStandardiser()
+        >>> out = norm(torch.tensor([1.0, 3.0]))
+        >>> [round(v, 3) for v in out.tolist()], round(float(norm.mean), 3)
+        ([-1.0, 1.0], 2.0)
+    """
+
+    def __init__(self, eps: float = 1e-4) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("var", torch.ones((), dtype=torch.float64))
+        self.register_buffer("count", torch.tensor(eps, dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.detach().to(torch.float64).reshape(-1)
+        b_mean, b_var, b_count = x.mean(), x.var(unbiased=False), x.numel()
+        delta = b_mean - self.mean
+        total = self.count + b_count
+        m2 = self.var * self.count + b_var * b_count + delta.pow(2) * self.count * b_count / total
+        self.mean.copy_(self.mean + delta * b_count / total)
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        self.update(x)
+        return ((x - self.mean) / self.var.sqrt()).to(x.dtype)
+
+
 def make_loss_module(config: QMIXConfig | dict, env: EnvBase) -> QMixerLoss:
     """``QMixerLoss(delay_value=True)`` over a fresh :func:`build_actor` and a ``QMixer``, group keys.
 
@@ -453,13 +524,20 @@ def make_loss_module(config: QMIXConfig | dict, env: EnvBase) -> QMixerLoss:
     dims = group_dims(env, config.group)
     actor = build_actor(config, env)
     state = state_key(config)
-    mixer = TensorDictModule(
-        QMixer(
-            state_shape=(dims["n_agents"], env.observation_spec[state].shape[-1]),
+    shape = (dims["n_agents"], env.observation_spec[state].shape[-1])
+    if config.mixer.hypernet_layers == 2:
+        net = HyperQMixer(
+            shape, config.mixer.embed_dim, dims["n_agents"], config.mixer.hypernet_embed
+        )
+    else:
+        net = QMixer(
+            state_shape=shape,
             mixing_embed_dim=config.mixer.embed_dim,
             n_agents=dims["n_agents"],
             device="cpu",
-        ),
+        )
+    mixer = TensorDictModule(
+        net,
         in_keys=[keys["chosen"], state],
         out_keys=["chosen_action_value"],
     )
@@ -556,12 +634,14 @@ def qmix_update(
     max_grad_norm: float,
     target_updater=None,
     extra_loss: Callable[[TensorDictBase], torch.Tensor] | None = None,
+    reward_norm: RewardStandardiser | None = None,
 ) -> dict:
     """``num_updates`` gradient steps on episode batches sampled from ``rb``; mean loss and grad norm.
 
     Each step: ``QMixerLoss`` on a ``[batch_episodes, T]`` sample (plus ``extra_loss(sample)``,
     e.g. the distillation term, logged as ``loss_extra``), Adam step after gradient-norm clipping,
-    then ``target_updater.step()`` (hard or soft target update).
+    then ``target_updater.step()`` (hard or soft target update). With ``reward_norm`` the loss sees
+    the sample's ``("next", "reward")`` standardised (the statistics updated with it first).
     """
     stats = {"loss": 0.0, "grad_norm": 0.0}
     if extra_loss is not None:
@@ -569,6 +649,8 @@ def qmix_update(
     params = list(loss.parameters())
     for _ in range(num_updates):
         sample = rb.sample()
+        if reward_norm is not None:
+            sample.set(("next", "reward"), reward_norm(sample.get(("next", "reward"))))
         out = loss(sample)
         total = out["loss"]
         if extra_loss is not None:
@@ -666,6 +748,7 @@ class QMIX(Algorithm):
             else distance_potential(cfg.task, cfg.group, cfg.shaping.block, cfg.shaping.coeff)
         )
         self.n_agents = group_dims(env, cfg.group)["n_agents"]
+        self.reward_norm = RewardStandardiser() if cfg.standardise_rewards else None
         self.updates = 0
         self.teacher, self.teacher_target = load_teacher(cfg, ("action_value", "action"))
 
@@ -708,18 +791,30 @@ class QMIX(Algorithm):
             n = cfg.updates_per_batch
             extra = self._distillation if self.teacher is not None else None
             stats = qmix_update(
-                self.loss, self.optim, self.rb, n, cfg.max_grad_norm, self.updater, extra
+                self.loss,
+                self.optim,
+                self.rb,
+                n,
+                cfg.max_grad_norm,
+                self.updater,
+                extra,
+                self.reward_norm,
             )
             self.updates += n
         self.egreedy.eps.fill_(epsilon_at(cfg, frames + batch.numel()))
         return {"updates": self.updates, "epsilon": round(float(self.egreedy.eps), 4), **stats}
 
     def state_dict(self) -> dict:
-        return {**super().state_dict(), "updates": self.updates}
+        state = {**super().state_dict(), "updates": self.updates}
+        if self.reward_norm is not None:
+            state["reward_norm"] = self.reward_norm.state_dict()
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
         self.updates = state["updates"]
+        if self.reward_norm is not None and "reward_norm" in state:
+            self.reward_norm.load_state_dict(state["reward_norm"])
 
     def checkpoint_meta(self) -> dict:
         return {"updates": self.updates}
