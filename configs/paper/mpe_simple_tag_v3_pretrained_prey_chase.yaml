@@ -1,0 +1,18 @@
+# The paper's experiments for MPE Tag against EPyMARL's pretrained prey (the prey RDC's Tag numbers
+# are measured against; torchrl_delay.envs.prey), with the scripted chase predators
+# (artifacts/policies/chase_mpe_simple_tag_v3.pt: 199.1 on RDC's scale against this prey, RDC's
+# QMIX 213.4; results/policies/tag_prey.md) and the joint receiver world model of their delay-free
+# roll-outs against it (configs/world_model/mpe_simple_tag_v3_pretrained_prey_chase_joint.yaml),
+# 8 seeds x 50 episodes:
+# torchrl-delay-paper --task-config configs/paper/mpe_simple_tag_v3_pretrained_prey_chase.yaml
+# the task's env with the pretrained prey, and Tag's layout
+task: null
+env: torchrl_delay.envs.prey:make_tag_env
+layout: mpe/simple_tag_v3
+run: mpe_simple_tag_v3_pretrained_prey_chase
+policy: artifacts/policies/chase_mpe_simple_tag_v3.pt
+world_model: artifacts/world_models/mpe_simple_tag_v3_pretrained_prey_chase_joint.pt
+seeds: [0, 1, 2, 3, 4, 5, 6, 7]
+episodes: 50
+max_steps: 25
+gamma_kinematic: 0.5
