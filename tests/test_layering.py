@@ -1,7 +1,7 @@
 """The package's layers import one way: a module imports only its own layer and the layers below.
 
-layouts < envs < channel < filtering < world_model < policies < experiments < cli, with the small
-helpers (``_utils``, ``seeding``, ``config``) below everything and the package root
+layouts < envs < channel < network < filtering < world_model < policies < experiments < cli, with
+the small helpers (``_utils``, ``seeding``, ``config``) below everything and the package root
 (``torchrl_delay/__init__.py``, the public re-exports) above everything. Every ``import`` statement is
 checked, at module level and inside functions alike.
 """
@@ -20,6 +20,7 @@ LAYERS = (
     "layouts",
     "envs",
     "channel",
+    "network",
     "filtering",
     "world_model",
     "policies",

@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     )
     from torchrl_delay.channel.noise import ObservationNoise, feature_scale
     from torchrl_delay.channel.random import StreamRandom
+    from torchrl_delay.channel.trace import NetworkTrace, TraceDelay, TraceLoss, trace_models
     from torchrl_delay.channel.transform import ChannelKeys, DelayChannel
 
 __all__ = [
@@ -41,6 +42,7 @@ __all__ = [
     "GilbertElliottLoss",
     "HoldDelay",
     "LossModel",
+    "NetworkTrace",
     "NoLoss",
     "ObservationNoise",
     "PoissonDelay",
@@ -48,9 +50,12 @@ __all__ = [
     "ScheduledDelay",
     "StreamProcess",
     "StreamRandom",
+    "TraceDelay",
+    "TraceLoss",
     "TruncatedNormalDelay",
     "UniformDelay",
     "feature_scale",
+    "trace_models",
 ]
 
 #: public name -> (module, attribute), imported on first use (see the package root)
@@ -74,6 +79,10 @@ _LAZY = {
     "ObservationNoise": ("torchrl_delay.channel.noise", "ObservationNoise"),
     "feature_scale": ("torchrl_delay.channel.noise", "feature_scale"),
     "StreamRandom": ("torchrl_delay.channel.random", "StreamRandom"),
+    "NetworkTrace": ("torchrl_delay.channel.trace", "NetworkTrace"),
+    "TraceDelay": ("torchrl_delay.channel.trace", "TraceDelay"),
+    "TraceLoss": ("torchrl_delay.channel.trace", "TraceLoss"),
+    "trace_models": ("torchrl_delay.channel.trace", "trace_models"),
     "ChannelKeys": ("torchrl_delay.channel.transform", "ChannelKeys"),
     "DelayChannel": ("torchrl_delay.channel.transform", "DelayChannel"),
 }

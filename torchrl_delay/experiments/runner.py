@@ -164,7 +164,7 @@ class _Context:
             out.append(ActionDelay(keys, command_delay))
         if setting.noise > 0:
             out.append(ObservationNoise(self.layout, setting.noise, scale=self.noise_scale))
-        delay, loss = setting.channel_models()
+        delay, loss = setting.channel_models(self.layout)
         filtered = method != "stale"
         out.append(
             DelayChannel(

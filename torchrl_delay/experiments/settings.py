@@ -33,12 +33,29 @@ part                                           meaning
                                                that delay (e.g. ``action:fixed:4``); alone, the
                                                observations are not delayed
 ``none``                                       no delay (alone)
+``trace:<file>[:key=value...]``                delays *and* losses replayed from a network trace
+                                               (:class:`~torchrl_delay.channel.TraceDelay`,
+                                               :class:`~torchrl_delay.channel.TraceLoss`); keys
+                                               ``offset=random|<int>``, ``stride=<int>``,
+                                               ``round=ceil|round|floor``, ``hz=<rate>``
 =============================================  =================================================
 
 Any numeric argument may be a per-block list ``[a,b,...]`` (one per block ``[K]``) or a nested list
 per (receiver, block) ``[A, K]``, e.g. ``fixed:[2,8]``; the channel checks the shape against the
 task's layout when it is built. Without ``max:n`` the buffer is the model's largest delay, or for an
 unbounded model (Poisson, an open normal) 3 x its mean and at least 12 steps.
+
+A ``trace:`` setting replays a recorded network (e.g. ``artifacts/network/n6_50hz_load.npz``, written
+by ``torchrl-delay-network-trace``): each stream is mapped to the trace flow from its block's source
+to its receiver, and all streams of an env read one packet index of the trace per step (see
+:mod:`torchrl_delay.channel.trace`). The trace brings its own losses, so it takes no loss part and no
+``hold``. ``offset=random`` (default) gives every env and episode its own window of the trace from
+the channel's seeded streams; ``offset=<int>`` with ``stride=<int>`` starts env ``n`` at packet
+``offset + n * stride``. ``round`` turns seconds into steps (``ceil`` by default: a packet is used at
+the first control step at or after its arrival); ``hz`` checks the trace's control rate. Without
+``max:n`` the buffer is the trace's largest delay in steps; with ``max:n`` a packet later than ``n``
+steps is counted as lost by the buffer. The models need the task's layout:
+``setting.channel_models(layout)``.
 
 A *method* is one of :data:`METHODS`: ``undelayed`` (the ceiling: no delay, no loss, no noise),
 ``stale`` (delay-unaware), ``kinematic`` (the damped kinematic Kalman filter), ``gru_alone`` (the GRU
@@ -67,6 +84,11 @@ Example:
     (FixedDelay(4), 4)
     >>> parse_setting("action:uniform:2:6").typical_action_delay()
     4
+    >>> from torchrl_delay.layouts import get_layout
+    >>> s = parse_setting("trace:artifacts/network/n6_50hz_load.npz:offset=random+max:12")
+    >>> delay, loss = s.channel_models(get_layout("mpe/simple_spread_v3"))
+    >>> type(delay).__name__, type(loss).__name__, s.max_delay
+    ('TraceDelay', 'TraceLoss', 12)
 """
 
 from __future__ import annotations
@@ -92,6 +114,8 @@ from torchrl_delay.channel.models import (
     TruncatedNormalDelay,
     UniformDelay,
 )
+from torchrl_delay.channel.trace import NetworkTrace, trace_models
+from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
 
 __all__ = ["METHODS", "DelaySetting", "MethodSpec", "parse_method", "parse_setting"]
 
@@ -118,8 +142,58 @@ _VOCABULARY = (
     "fixed:d, uniform:lo:hi, rdc:lo:hi, poisson:rate[:shift], binomial:n:p[:shift], "
     "normal:mean:std[:low[:high]], empirical:[w0,w1,...], schedule:0=<delay>,s=<delay>,..., "
     "hold:p, bernoulli:p, ge:rate:burst, gilbert:p_gb:p_bg[:loss_good[:loss_bad]], noise:level, "
-    "period:k, fifo:true|false, max:n, action:<delay part>, or 'none'"
+    "period:k, fifo:true|false, max:n, action:<delay part>, "
+    "trace:<file>[:offset=random|o][:stride=s][:round=ceil|round|floor][:hz=f], or 'none'"
 )
+_TRACE_KEYS = ("offset", "stride", "round", "hz")
+
+
+def _trace_part(spec: str, part: str) -> tuple[NetworkTrace, dict]:
+    """The trace file of a ``trace:`` part, read and checked, and the models' keyword arguments."""
+    _, _, rest = part.partition(":")
+    path, *opts = _split(rest, ":")
+    if not path.strip():
+        raise ValueError(
+            f"setting {spec!r}: trace needs a file, e.g. 'trace:artifacts/network/n6_10hz.npz'."
+        )
+    kwargs: dict = {}
+    for opt in opts:
+        key, eq, value = (x.strip() for x in opt.partition("="))
+        if not eq or key not in _TRACE_KEYS or key in kwargs:
+            raise ValueError(
+                f"setting {spec!r}: trace option {opt!r} is not key=value with a key of "
+                f"{_TRACE_KEYS} (each at most once)."
+            )
+        kwargs[key] = value
+    out: dict = {}
+    try:
+        if "offset" in kwargs:
+            out["offset"] = "random" if kwargs["offset"] == "random" else int(kwargs["offset"])
+        if "stride" in kwargs:
+            out["stride"] = int(kwargs["stride"])
+        hz = float(kwargs["hz"]) if "hz" in kwargs else None
+    except ValueError:
+        raise ValueError(
+            f"setting {spec!r}: trace offset is 'random' or an integer, stride an integer, hz a "
+            "number."
+        ) from None
+    if "round" in kwargs:
+        if kwargs["round"] not in ("ceil", "round", "floor"):
+            raise ValueError(f"setting {spec!r}: trace round is ceil, round or floor.")
+        out["rounding"] = kwargs["round"]
+    trace = NetworkTrace.load(path.strip())
+    if hz is not None:
+        if not hz > 0:
+            raise ValueError(f"setting {spec!r}: trace hz must be > 0, got {hz}.")
+        out["period"] = 1.0 / hz
+        if abs(1.0 / hz - trace.period) > 1e-9:
+            raise ValueError(
+                f"setting {spec!r}: hz={hz:g} but the trace was recorded at "
+                f"{1 / trace.period:g} Hz."
+            )
+    if out.get("offset") == "random" and out.get("stride"):
+        raise ValueError(f"setting {spec!r}: stride applies to an integer offset.")
+    return trace, out
 
 
 def _split(text: str, sep: str) -> list[str]:
@@ -194,7 +268,24 @@ class DelaySetting:
     max_delay_override: int | None = None
     action: str | None = None  # the delay part of delayed commands (ActionDelay)
 
-    def channel_models(self) -> tuple[DelayModel, LossModel | None]:
+    @property
+    def is_trace(self) -> bool:
+        """Whether the delay part replays a network trace (``trace:<file>``)."""
+        return self.delay is not None and self.delay.partition(":")[0].strip() == "trace"
+
+    def channel_models(
+        self, layout: ObservationLayout | GroupLayout | None = None
+    ) -> tuple[DelayModel | dict, LossModel | dict | None]:
+        """The channel's delay and loss models. ``layout`` (the task's) is needed by a ``trace:``
+        setting, which maps streams to network flows; the other models ignore it."""
+        if self.is_trace:
+            if layout is None:
+                raise ValueError(
+                    f"setting {self.name!r}: a trace setting maps each stream to a network flow "
+                    "by the task's layout; call channel_models(layout)."
+                )
+            trace, kwargs = _trace_part(self.name, self.delay)
+            return trace_models(trace, layout, max_delay=self.max_delay_override, **kwargs)
         delay = FixedDelay(0) if self.delay is None else _delay_part(self.name, self.delay)
         if self.hold is not None:
             delay = HoldDelay(delay, self.hold)
@@ -213,6 +304,15 @@ class DelaySetting:
         their mean, at least 12)."""
         if self.max_delay_override is not None:
             return self.max_delay_override
+        if self.is_trace:
+            trace, kwargs = _trace_part(self.name, self.delay)
+            hi = int(trace.delay_steps(kwargs.get("rounding", "ceil")).max())
+            if hi > 254:
+                raise ValueError(
+                    f"setting {self.name!r}: the trace's longest delay is {hi} steps, beyond the "
+                    "channel's largest buffer (254); add max:n (later packets count as lost)."
+                )
+            return hi
         delay, _ = self.channel_models()
         hi = delay.support_bounds()[1]
         if hi is None:
@@ -271,7 +371,12 @@ def parse_setting(spec: str) -> DelaySetting:
         for raw in _split(spec, "+"):
             part = raw.strip()
             kind, _, rest = part.partition(":")
-            if kind in _DELAYS or kind == "schedule":
+            if kind == "trace":
+                if fields["delay"] is not None:
+                    raise ValueError(f"setting {spec!r}: two delay models.")
+                _trace_part(spec, part)  # read and check the file now
+                fields["delay"] = part
+            elif kind in _DELAYS or kind == "schedule":
                 if fields["delay"] is not None:
                     raise ValueError(f"setting {spec!r}: two delay models.")
                 fields["delay"] = part
@@ -319,7 +424,15 @@ def parse_setting(spec: str) -> DelaySetting:
                 raise ValueError(f"setting {spec!r}: unknown part {part!r}; use {_VOCABULARY}.")
     fields = {("max_delay_override" if k == "max" else k): v for k, v in fields.items()}
     setting = DelaySetting(spec, **fields)
-    setting.channel_models()  # validate the numbers now
+    if setting.is_trace:
+        if setting.loss is not None or setting.hold is not None:
+            raise ValueError(
+                f"setting {spec!r}: a trace brings its own losses and delays; it takes no loss "
+                "part and no hold."
+            )
+        _ = setting.max_delay  # the trace's delays fit a channel buffer (or max:n is given)
+    else:
+        setting.channel_models()  # validate the numbers now
     if setting.action is not None and setting.action_delay().support_bounds()[1] is None:
         raise ValueError(
             f"setting {spec!r}: the command delay must be bounded (e.g. uniform:lo:hi)."
