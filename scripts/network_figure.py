@@ -58,7 +58,7 @@ def statistics() -> list[dict]:
 
 
 def figure(rows: list[dict], path: Path) -> None:
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), sharex=True)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     for col, hz in enumerate((10, 50)):
         for load, color in ((False, "tab:blue"), (True, "tab:red")):
             sel = sorted(
@@ -78,7 +78,7 @@ def figure(rows: list[dict], path: Path) -> None:
         axes[0, col].axhline(1000 / hz, color="gray", lw=0.8, ls=":")
         axes[0, col].text(3, 1000 / hz * 1.1, "one control period", color="gray", fontsize=8)
         axes[0, col].set_yscale("log")
-        axes[0, col].set_title(f"{hz} Hz: delay of delivered packets (band: median to p90)")
+        axes[0, col].set_title(f"{hz} Hz: delay of delivered packets (band: p50 to p90)")
         axes[0, col].set_ylabel("delay (ms)")
         axes[1, col].set_title(f"{hz} Hz: packets lost")
         axes[1, col].set_ylabel("lost (%)")
