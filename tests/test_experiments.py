@@ -442,6 +442,18 @@ def test_horizon_table_gives_rho_per_horizon_and_rdc_beside(tmp_path):
     (folder).rename(tmp_path / "mpe_simple_tag_v3_chase" / "d_horizon")
     table = horizon_table(str(tmp_path))
     assert f"| mpe/simple_tag_v3 [mpe_simple_tag_v3_chase] | 6 | {expected} | {rdc6:.2f} |" in table
+    # a user's env (another prey) runs with a label as task: RDC is beside through its layout
+    for row in rows:
+        row["task"] = "tag_other_prey"
+    other = tmp_path / "tag_other_prey" / "d_horizon"
+    other.mkdir(parents=True)
+    with open(other / "results.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    assert f"| tag_other_prey | 6 | {expected} | – |" in horizon_table(str(tmp_path))
+    (other / "settings.json").write_text(json.dumps({"layout": "mpe/simple_tag_v3"}))
+    assert f"| tag_other_prey | 6 | {expected} | {rdc6:.2f} |" in horizon_table(str(tmp_path))
     from torchrl_delay.experiments.sweeps import experiment_config
 
     config = experiment_config(ExperimentConfig("mpe/simple_tag_v3", run="x"), "d_horizon", "out")

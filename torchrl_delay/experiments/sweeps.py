@@ -212,7 +212,18 @@ def _scale(path: Path) -> str:
 
 
 def _task_of(rows: list[dict], path: Path) -> str:
-    return rows[0]["task"] if rows else path.parts[-3]
+    """The task a results folder's published references are looked up by: its task, or for a
+    user's env (a label as task) the registered layout it ran with (``settings.json``), e.g. Tag
+    with another prey (``torchrl_delay.envs.prey:make_tag_env``) is compared with Tag's numbers."""
+    task = rows[0]["task"] if rows else path.parts[-3]
+    if task in RDC_MPE:
+        return task
+    try:
+        with open(path.parent / "settings.json") as f:
+            layout = json.load(f).get("layout")
+    except (OSError, ValueError):
+        return task
+    return layout if isinstance(layout, str) and layout in RDC_MPE else task
 
 
 def _fmt(x: float) -> str:
