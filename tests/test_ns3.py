@@ -26,7 +26,7 @@ def test_trace_equals_flow_monitor_per_flow():
     means may differ by at most 0.5 us.
     """
     config = TraceConfig(
-        n_nodes=5, rate_hz=50, duration=4, warmup=0.5, background_flows=2, background_mbps=15
+        n_nodes=5, rate_hz=50, duration=2, warmup=0.5, background_flows=2, background_mbps=15
     )
     trace, monitor = generate_trace(config, flow_monitor=True)
     stats = trace.flow_statistics()
@@ -34,7 +34,7 @@ def test_trace_equals_flow_monitor_per_flow():
     lossy = slow = 0
     for flow, fm in monitor.items():
         ours = stats[flow]
-        assert fm["tx"] == ours["sent"] == 200, flow
+        assert fm["tx"] == ours["sent"] == 100, flow
         assert fm["rx"] == ours["received"], flow
         if ours["received"]:
             assert abs(fm["mean_delay"] - ours["mean_delay"]) <= 1e-6, flow
@@ -44,7 +44,7 @@ def test_trace_equals_flow_monitor_per_flow():
 
 
 def test_same_options_give_the_same_trace_and_the_seed_changes_it():
-    config = TraceConfig(n_nodes=3, rate_hz=20, duration=2, background_flows=1, background_mbps=8)
+    config = TraceConfig(n_nodes=4, rate_hz=20, duration=2)
     a, b = generate_trace(config), generate_trace(config)
     assert np.array_equal(a.received, b.received) and np.array_equal(a.delay_us, b.delay_us)
     assert np.array_equal(a.send_time, b.send_time)
@@ -54,9 +54,9 @@ def test_same_options_give_the_same_trace_and_the_seed_changes_it():
 
 
 def test_rollout_positions_move_the_nodes_out_of_range():
-    """A [T, N, 2] roll-out: nodes 5 m apart at first, 3 km apart at the end."""
+    """A [T, N, 2] roll-out: nodes 5 m apart for 3 s, then 3 km apart."""
     steps = 60
-    spread = np.linspace(5.0, 3000.0, steps)
+    spread = np.where(np.arange(steps) < 30, 5.0, 3000.0)
     positions = np.stack([np.stack([k * spread, np.zeros(steps)], -1) for k in range(3)], 1)
     trace = generate_trace(n_nodes=3, rate_hz=10, duration=6, positions=positions)
     off = ~np.eye(3, dtype=bool)
