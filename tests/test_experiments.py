@@ -590,3 +590,49 @@ def test_paper_sweeps_of_your_own_env():
         "out", "examples.gym_single_agent_make_env", "a_fixed_delay"
     )
     assert config.env == own.env and config.settings[-1] == "fixed:12"
+
+
+def test_recovery_interval_matches_a_per_resample_reference():
+    from torchrl_delay.experiments.runner import recovery, recovery_interval
+
+    gen = torch.Generator().manual_seed(3)
+    for case in range(5):
+        n = 3 + case
+        und = {s: 10 + float(torch.randn((), generator=gen)) for s in range(n)}
+        stale = {s: 2 + float(torch.randn((), generator=gen)) for s in range(n)}
+        filt = {s: 6 + 2 * float(torch.randn((), generator=gen)) for s in range(n)}
+        rho, low, high = recovery_interval(filt, stale, und, level=0.8, n_boot=500, seed=case)
+        mean = [statistics.fmean(x.values()) for x in (filt, stale, und)]
+        assert rho == pytest.approx(recovery(mean[0], mean[1], mean[2]))
+        # the reference: one resample at a time, the same seed draws
+        draws = torch.randint(n, (500, n), generator=torch.Generator().manual_seed(case))
+        boot = []
+        for row in draws.tolist():
+            m, st, u = (statistics.fmean(x[s] for s in row) for x in (filt, stale, und))
+            if u - st > 0:
+                boot.append((m - st) / (u - st))
+        boot = torch.tensor(boot, dtype=torch.float64)
+        ref = torch.quantile(boot, torch.tensor([0.1, 0.9], dtype=torch.float64))
+        assert (low, high) == pytest.approx(ref.tolist(), rel=1e-9)
+        assert low <= rho <= high or not math.isfinite(low)
+
+
+def test_recovery_interval_without_a_measurable_cost():
+    from torchrl_delay.experiments.runner import recovery_interval
+
+    same = {0: 5.0, 1: 6.0, 2: 7.0}
+    assert all(math.isnan(v) for v in recovery_interval(same, same, same))
+    # a cost just above the paired noise (2.01 standard errors): measurable, so ρ = 0.5, but with
+    # more than 1 % of the resamples at no cost, a 99 % interval cannot be given
+    gaps = [3, -1, 2, -0.5, 3, -0.5, 2, 1.2]
+    und = {s: 10 + g for s, g in enumerate(gaps)}
+    stale = dict.fromkeys(range(8), 10.0)
+    half = {s: 10 + 0.5 * g for s, g in enumerate(gaps)}
+    rho, low, high = recovery_interval(half, stale, und, level=0.99)
+    assert rho == pytest.approx(0.5) and (low, high) == (-math.inf, math.inf)
+    rho, low, high = recovery_interval(half, stale, und, level=0.9)
+    assert (low, high) == pytest.approx((0.5, 0.5))  # the method recovers half of every seed's cost
+    with pytest.raises(ValueError, match="common"):
+        recovery_interval({0: 1.0}, {1: 1.0}, {2: 1.0})
+    with pytest.raises(ValueError, match="level"):
+        recovery_interval(same, {0: 1.0, 1: 1.0, 2: 1.0}, same, level=1.5)

@@ -89,6 +89,7 @@ __all__ = [
     "gap_noise",
     "merge_runs",
     "recovery",
+    "recovery_interval",
     "resolve_policy",
     "rewrite_outputs",
     "run_experiment",
@@ -547,6 +548,65 @@ def recovery(r_method: float, r_stale: float, r_undelayed: float, noise: float =
     """
     gap = r_undelayed - r_stale
     return (r_method - r_stale) / gap if gap > max(noise, 1e-9) else math.nan
+
+
+def recovery_interval(
+    method: Mapping,
+    stale: Mapping,
+    undelayed: Mapping,
+    level: float = 0.9,
+    n_boot: int = 4000,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """ρ of seed means and its seed-bootstrap interval: ``(ρ, low, high)``.
+
+    ``method``, ``stale`` and ``undelayed`` map seed → mean return. Each resample draws the seeds
+    with replacement and recomputes ρ from the three means over the drawn seeds, *paired*: every
+    method keeps the episodes and draws of the seeds drawn (what the runner's seeds guarantee), so
+    the interval carries the between-seed spread of the delay's cost and of the recovery together.
+    ``low``/``high`` are the ``(1 ∓ level) / 2`` quantiles of the resamples whose delay cost is
+    positive. *Decision*: a resample whose gap ``R_undelayed − R_stale`` is not positive has no ρ
+    and is left out; when more than ``1 − level`` of them are, the interval is ``(-inf, inf)``,
+    because the data then cannot tell a recovery from noise. ρ itself is :func:`recovery` with the
+    paired :func:`gap_noise` (NaN where the cost is not measurable, and the interval NaN too).
+
+    Example:
+        >>> und = {0: 10.0, 1: 12.0, 2: 11.0, 3: 9.0}
+        >>> stale = {0: 2.0, 1: 4.0, 2: 3.0, 3: 1.0}
+        >>> filt = {0: 8.0, 1: 8.0, 2: 7.0, 3: 7.0}
+        >>> rho, low, high = recovery_interval(filt, stale, und)
+        >>> round(rho, 3), round(low, 3), round(high, 3)
+        (0.625, 0.5, 0.75)
+    """
+    seeds = sorted(set(method) & set(stale) & set(undelayed))
+    if not seeds:
+        raise ValueError("recovery_interval needs at least one seed common to the three runs")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    table = torch.tensor(
+        [[method[s], stale[s], undelayed[s]] for s in seeds], dtype=torch.float64
+    )  # [seed, (method, stale, undelayed)]
+    mean = table.mean(0)
+    rho = recovery(
+        float(mean[0]),
+        float(mean[1]),
+        float(mean[2]),
+        gap_noise({s: undelayed[s] for s in seeds}, {s: stale[s] for s in seeds}),
+    )
+    if math.isnan(rho):
+        return rho, math.nan, math.nan
+    generator = torch.Generator().manual_seed(seed)
+    draws = torch.randint(len(seeds), (n_boot, len(seeds)), generator=generator)
+    m = table[draws].mean(1)  # [n_boot, 3]
+    gap = m[:, 2] - m[:, 1]
+    valid = gap > 0
+    if valid.double().mean() < level:
+        return rho, -math.inf, math.inf
+    boot = ((m[:, 0] - m[:, 1]) / gap)[valid]
+    low, high = torch.quantile(
+        boot, torch.tensor([(1 - level) / 2, (1 + level) / 2], dtype=boot.dtype)
+    )
+    return rho, float(low), float(high)
 
 
 def rewrite_outputs(out_dir) -> None:
