@@ -1,0 +1,20 @@
+# MPE Tag with the scripted chase predators and their joint receiver world model (the task's paper
+# config: the QMIX predators rarely catch the prey, so their returns show no delay cost) behind
+# delays and losses replayed from ns-3 802.11n traces of 6 nodes (the 3 predators, the 2 obstacles
+# and the prey as sender nodes), 4 seeds x 32 episodes:
+# torchrl-delay-experiment --config configs/network/mpe_simple_tag_v3_chase.yaml
+task: mpe/simple_tag_v3
+run: mpe_simple_tag_v3_chase
+policy: artifacts/policies/chase_mpe_simple_tag_v3.pt
+world_model: artifacts/world_models/mpe_simple_tag_v3_chase_joint.pt
+methods: [undelayed, stale, kinematic, gru_alone, gru_kalman]
+settings:
+  - trace:artifacts/network/n6_10hz.npz
+  - trace:artifacts/network/n6_10hz_load.npz
+  - trace:artifacts/network/n6_50hz.npz
+  - trace:artifacts/network/n6_50hz_load.npz
+seeds: [0, 1, 2, 3]
+episodes: 32
+max_steps: 25
+gamma_kinematic: 0.5
+out_dir: results/network/mpe_simple_tag_v3_chase

@@ -1,0 +1,18 @@
+# The shipped VMAS balance MAPPO policy and GRU world model behind delays and losses replayed from
+# ns-3 802.11n traces of 6 nodes (the 3 agents, the package and the line as sender nodes, and one
+# more station sending like the others), 4 seeds x 32 episodes:
+# torchrl-delay-experiment --config configs/network/vmas_balance.yaml
+task: vmas/balance
+policy: artifacts/policies/mappo_vmas_balance.pt
+world_model: artifacts/world_models/vmas_balance.pt
+methods: [undelayed, stale, kinematic, gru_alone, gru_kalman]
+settings:
+  - trace:artifacts/network/n6_10hz.npz
+  - trace:artifacts/network/n6_10hz_load.npz
+  - trace:artifacts/network/n6_50hz.npz
+  - trace:artifacts/network/n6_50hz_load.npz
+seeds: [0, 1, 2, 3]
+episodes: 32
+max_steps: 100
+gamma_kinematic: 0.5
+out_dir: results/network/vmas_balance
