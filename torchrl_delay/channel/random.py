@@ -92,6 +92,14 @@ class StreamRandom:
         """Start a new episode in the environments where ``mask`` ``[N]`` is True."""
         self.episode = self.episode + mask.to(device=self.device, dtype=torch.long)
 
+    def episode_key(self, salt: int) -> torch.Tensor:
+        """A 32-bit key per env ``[N]`` of ``(seed, env, episode, salt)``, constant over an episode.
+
+        For a draw made once per episode (e.g. where a replayed trace starts), unrelated to the
+        step draws and to keys of other ``salt`` values.
+        """
+        return _combine(_combine(self._env_key, self.episode & _M32), int(salt) & _M32)
+
     def begin(self, step: torch.Tensor) -> None:
         """Key this step's draws by each env's episode and episode ``step`` ``[N]``."""
         key = _combine(self._env_key, self.episode & _M32)

@@ -102,7 +102,7 @@ import numpy as np
 import torch
 
 from torchrl_delay.channel.models import DelayModel, LossModel
-from torchrl_delay.channel.random import StreamRandom, _combine
+from torchrl_delay.channel.random import StreamRandom
 from torchrl_delay.layouts.base import GroupLayout, LayoutError, ObservationLayout
 
 __all__ = [
@@ -119,7 +119,6 @@ TRACE_FORMAT = "torchrl_delay.network_trace"
 TRACE_VERSION = 1
 Rounding = Literal["ceil", "round", "floor"]
 _ROUNDINGS = ("ceil", "round", "floor")
-_M32 = 0xFFFFFFFF
 _OFFSET_SALT = 0x7A11CE  # keys the per-episode window offset apart from the channel's other draws
 
 
@@ -527,8 +526,7 @@ class _TraceReplay:
                     "(StreamRandom), so the delay and the loss model agree; with a torch.Generator "
                     "give an integer offset (offset=0, stride=...)."
                 )
-            key = _combine(_combine(generator._env_key, generator.episode & _M32), _OFFSET_SALT)
-            return (key % self.n_packets).to(device)
+            return (generator.episode_key(_OFFSET_SALT) % self.n_packets).to(device)
         env = torch.arange(n_envs, device=device)
         return (self.offset + env * self.stride) % self.n_packets
 
