@@ -61,8 +61,8 @@ def main() -> None:
         "the tasks' dynamics are not re-timed.",
         "",
         "Runs: 4 seeds (0-3) x 32 episodes per (method, setting); balance 100 steps, MPE 25 steps.",
-        "Each run: `torchrl-delay-experiment --config configs/network/<run>.yaml` (under `nice -n 10` "
-        "on a shared 2-core machine), then `python scripts/network_summary.py`.",
+        "Each run: `torchrl-delay-experiment --config configs/network/<run>.yaml`, then "
+        "`python scripts/network_summary.py`.",
         "",
         "| task | trace | stream delay (steps) mean / p90 / max | stream loss | R undelayed | R stale | cost (noise) | ρ kinematic | ρ gru_alone | ρ gru_kalman |",
         "|---|---|---|---|---|---|---|---|---|---|",
