@@ -350,7 +350,10 @@ def test_paper_sweep_summary_recovery_ratios(tmp_path):
         f"| t/x | ? | {rho['gru_kalman'][6]:.2f} / {rho['gru_kalman'][12]:.2f} / {mean:.2f} |"
         in table
     )
-    task_config = ExperimentConfig(task="t/x", seeds=[0])
+    own = "examples.gym_single_agent:make_env"  # a label task is one of your own env
+    task_config = ExperimentConfig(
+        task="t/x", env=own, layout=own, policy=own, world_model="wm.pt", seeds=[0]
+    )
     config = experiment_config(task_config, "c_noise", "out", ["seeds=[3]"])
     assert config.seeds == [3] and "kinematic" not in config.methods
     assert config.out_dir == "out/t_x/c_noise"

@@ -5,6 +5,7 @@ config sources."""
 
 from __future__ import annotations
 
+import math
 import re
 import warnings
 from pathlib import Path
@@ -19,13 +20,23 @@ from torchrl_delay.channel import (
     DelayChannel,
     FixedDelay,
     HoldDelay,
+    NoLoss,
     UniformDelay,
 )
 from torchrl_delay.config import ConfigError, load_config
 from torchrl_delay.envs import make_env
 from torchrl_delay.experiments import ExperimentConfig
+from torchrl_delay.experiments.settings import parse_method, parse_setting
+from torchrl_delay.filtering import BeliefFilter, ZeroOrderHold
 from torchrl_delay.filtering.transform import StreamLayout
-from torchrl_delay.layouts import get_layout
+from torchrl_delay.layouts import (
+    Block,
+    GroupLayout,
+    LayoutError,
+    ObservationLayout,
+    Segment,
+    get_layout,
+)
 from torchrl_delay.policies import PolicyCheckpointError, build_actor, load_policy, save_policy
 from torchrl_delay.seeding import SeededTransformedEnv
 from torchrl_delay.world_model import (
@@ -339,3 +350,189 @@ def test_a_config_of_another_command_names_that_command():
     assert "unknown key" not in message
     with pytest.raises(ConfigError, match="unknown key 'episode'"):  # a typo stays a typo
         load_config(ExperimentConfig, {"episode": 3})
+
+
+# ----------------------------------------------------------- 11: whole numbers, never truncated
+@pytest.mark.parametrize(
+    ("build", "match"),
+    [
+        (lambda: GRUWorldModel([2.5, 3], hidden_size=8), "block_sizes must be a whole number"),
+        (lambda: GRUWorldModel([2, 3], hidden_size=8.7), "hidden_size must be a whole number"),
+        (lambda: GRUWorldModel([2, 3], hidden_size=8, num_layers=1.5), "num_layers must be"),
+        (lambda: GRUWorldModel([2, 3], hidden_size=8, context_dim=2.5), "context_dim must be"),
+        (lambda: DelayChannel(LAYOUT, UniformDelay(0, 3), seed=1.5), "seed must be a whole number"),
+        (lambda: make_env(TASK, num_envs=2.5), "num_envs must be a whole number"),
+        (lambda: make_env(TASK, num_envs=2, max_steps=2.5), "max_steps must be a whole number"),
+        (
+            lambda: make_env("mpe/simple_spread_v3", num_envs=2, max_steps=2.5),
+            "max_steps must be a whole number",
+        ),
+    ],
+)
+def test_non_integral_sizes_steps_and_seeds_are_refused_not_truncated(build, match):
+    with pytest.raises(ValueError, match=match):
+        build()
+    assert GRUWorldModel([2.0, 3], hidden_size=8.0).config()["hidden_size"] == 8  # integral: fine
+
+
+@pytest.mark.parametrize(
+    ("build", "match"),
+    [
+        (lambda: GRUWorldModel([2, 3], hidden_size="8"), r"hidden_size must be a whole number"),
+        (lambda: GRUWorldModel(4), r"block_sizes is a list of block sizes"),
+        (
+            lambda: GRUWorldModel([2, 3], context_dim=4, known_inputs="local"),
+            r"got the string 'local'; pass known_inputs=\('local',\)",
+        ),
+        (lambda: make_env(TASK, num_envs="2"), r"num_envs must be a whole number, got '2'"),
+        (lambda: FixedDelay(True), "must be a number or a tensor of numbers, got True"),
+        (lambda: DelayChannel(TASK, FixedDelay(1)), r"pass get_layout\('vmas/balance'\)"),
+        (
+            lambda: BeliefFilter(LAYOUT, ZeroOrderHold(), process_noise=1e-3, outputs="variance"),
+            r"got the string 'variance'; pass outputs=\('variance',\)",
+        ),
+        (lambda: parse_method(3), "a method is a string"),
+        (
+            lambda: SeededTransformedEnv(tiny_env(), DelayChannel(LAYOUT)).set_seed(1.5),
+            "SeededTransformedEnv.set_seed: seed must be a whole number",
+        ),
+    ],
+)
+def test_a_value_of_the_wrong_kind_is_named_with_the_form_expected(build, match):
+    with pytest.raises((TypeError, ValueError)) as err:
+        build()
+    assert re.search(match, str(err.value)), err.value
+
+
+def test_integer_types_of_numpy_and_torch_are_whole_numbers():
+    import numpy as np
+
+    for value in (np.int64(6), torch.tensor(6)):
+        assert DelayChannel(LAYOUT, FixedDelay(3), max_delay=value).max_delay == 6
+    assert BeliefFilter(
+        LAYOUT, ZeroOrderHold(), process_noise=1e-3, measurement_ratio=np.float32(0.5)
+    ).measurement_ratio == pytest.approx(0.5)
+    with pytest.raises(ValueError, match=r"seed must be an integer seed in \[0, 2\*\*32 - 1\]"):
+        make_env(TASK, num_envs=2, seed=-1)  # named here, not deep inside numpy
+
+
+# ------------------------------------------------------------------- 12: per-group mappings
+def test_a_per_group_mapping_with_a_group_the_layout_lacks_is_refused():
+    extra = "names \\['adversary'\\], which is not a group of the layout"
+    with pytest.raises(ValueError, match="the delay mapping " + extra):
+        DelayChannel(LAYOUT, {"agents": FixedDelay(1), "adversary": FixedDelay(5)})
+    with pytest.raises(ValueError, match="the loss mapping " + extra):
+        DelayChannel(LAYOUT, FixedDelay(1), {"agents": NoLoss(), "adversary": NoLoss()})
+    with pytest.raises(ValueError, match="the model mapping " + extra):
+        BeliefFilter(
+            LAYOUT, {"agents": ZeroOrderHold(), "adversary": ZeroOrderHold()}, process_noise=1e-3
+        )
+    with pytest.raises(ValueError, match="the process_noise mapping " + extra):
+        BeliefFilter(LAYOUT, ZeroOrderHold(), process_noise={"agents": 1e-3, "adversary": 1e-3})
+    # a missing group is named, not a bare KeyError
+    with pytest.raises(
+        KeyError, match=r"No period for group 'agents'; the mapping has \['agent'\]"
+    ):
+        DelayChannel(LAYOUT, FixedDelay(1), period={"agent": 2})
+    with pytest.raises(KeyError, match=r"No process noise for groups \['agents'\]"):
+        BeliefFilter(LAYOUT, ZeroOrderHold(), process_noise={"agent": 1e-3})
+    assert DelayChannel(LAYOUT, {"agents": FixedDelay(2)}, period={"agents": [1, 2]}).max_delay == 2
+
+
+def test_a_layout_group_without_blocks_is_refused_by_the_channel():
+    bare = GroupLayout("agents", 16, 3, blocks=())
+    with pytest.raises(LayoutError, match=r"has no blocks.*leave the group out of the layout"):
+        DelayChannel(bare, FixedDelay(1))
+
+
+# ----------------------------------------------------------------------------- 13: layouts
+@pytest.mark.parametrize(
+    ("build", "match"),
+    [
+        (lambda: Segment(1.5, 2), "start must be a whole number, got 1.5"),
+        (lambda: Segment("0", 2), "start must be a whole number, got '0'"),
+        (lambda: Segment(0, 1, period=float("nan")), "period must be a finite number > 0"),
+        (lambda: Segment(0, 1, period=math.inf), "period must be a finite number > 0"),
+        (
+            lambda: Block("b", Segment(0, 2)),
+            r"segments must be a tuple of Segment.*\(mind the comma",
+        ),
+        (lambda: Block("b", ((0, 2),)), r"segments must be Segment objects, got \(0, 2\)"),
+        (lambda: Block("b", (Segment(0, 2),), source=3), "source 3 must be 'self'"),
+        (lambda: GroupLayout("a", -3, 1, blocks=()), "obs_dim must be >= 1, got -3"),
+        (lambda: GroupLayout("a", 4, 0, blocks=()), "n_agents must be >= 1, got 0"),
+        (
+            lambda: GroupLayout("a", 4, 1, blocks=Block("b", (Segment(0, 2),))),
+            "blocks must be a tuple of Block",
+        ),
+        (
+            lambda: GroupLayout("a", 4, 1, local=("pos", 0), blocks=()),
+            r"local features are \(name, start, size\) triples, got \('pos', 0\)",
+        ),
+        (
+            lambda: GroupLayout("a", 4, 1, local=("pos", 0, -2), blocks=()),
+            "local feature 'pos' size must be >= 1",
+        ),
+        (
+            lambda: ObservationLayout("t", GroupLayout("a", 4, 1, blocks=())),
+            "groups must be a tuple of GroupLayout",
+        ),
+    ],
+)
+def test_malformed_layouts_are_refused_with_the_form_expected(build, match):
+    with pytest.raises(LayoutError, match=match):
+        build()
+
+
+def test_a_finite_circular_period_wraps_and_integral_floats_become_ints():
+    # a NaN period (refused above) left the feature unwrapped, an infinite one gave NaN differences
+    good = GroupLayout("a", 2, 1, blocks=(Block("rot", (Segment(0, 1, period=math.pi),)),))
+    assert good.wrap_difference(torch.tensor([[3.0]])).item() == pytest.approx(3.0 - math.pi)
+    assert Segment(0, 2.0).size == 2 and type(Segment(0, 2.0).size) is int
+
+
+# ------------------------------------------------------------------- 14: settings and configs
+@pytest.mark.parametrize(
+    ("spec", "match"),
+    [
+        ("fixed:3+max:2", r"never goes below 3 steps.*Raise max:n to at least 3"),
+        ("empirical:[0.5,0.5]+max:0", r"reaches 1 steps.*Raise max:n to 1"),
+        ("poisson:3+max:300", r"max_delay must be in \[0, 254\]"),
+    ],
+)
+def test_a_buffer_the_channel_would_refuse_fails_when_the_setting_is_parsed(spec, match):
+    with pytest.raises(ValueError, match=rf"^setting '{re.escape(spec)}': .*{match}"):
+        parse_setting(spec)
+    with pytest.raises(ConfigError, match=match):
+        load_config(ExperimentConfig, {"settings": [spec]})
+    assert parse_setting("poisson:3+max:20").max_delay == 20
+
+
+def test_a_look_ahead_beyond_the_filters_bound_fails_when_the_method_is_parsed():
+    with pytest.raises(ValueError, match="look-ahead is at most 255"):
+        parse_method("gru_kalman:a=300")
+    assert parse_method("gru_kalman:a=255").lookahead == 255
+
+
+@pytest.mark.parametrize(
+    "field", ["seeds=[0, 0]", "settings=[fixed:3, fixed:3]", "methods=[stale, stale]"]
+)
+def test_repeated_seeds_settings_or_methods_are_refused(field):
+    # a repeated seed was counted as a second sample: "2 seeds", "± 0.00", from one seed
+    with pytest.raises(ConfigError, match=r"more than once; give each once"):
+        load_config(ExperimentConfig, overrides=[field])
+
+
+def test_an_unregistered_task_without_an_env_is_refused_with_the_closest_task():
+    with pytest.raises(
+        ConfigError, match=r"not a registered task \(did you mean 'vmas/balance'\?\)"
+    ):
+        load_config(ExperimentConfig, ROOT / "configs" / "quickstart.yaml", ["task=vmas/balanc"])
+
+
+def test_a_mapping_override_of_a_field_that_takes_a_string_or_a_mapping_stays_a_mapping():
+    path = "artifacts/world_models/vmas_balance.pt"
+    cfg = load_config(ExperimentConfig, overrides=[f"world_model={{agents: {path}}}"])
+    assert cfg.world_model == {"agents": path}  # was the string "{agents: ...}"
+    assert load_config(ExperimentConfig, overrides=[f"world_model={path}"]).world_model == path
+    assert load_config(ExperimentConfig, overrides=["run=123"]).run == "123"

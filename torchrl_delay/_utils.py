@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import math
+import numbers
+import operator
+from collections.abc import Iterator, Mapping
 from typing import TYPE_CHECKING
 
 import torch
@@ -108,6 +111,76 @@ def check_bool(value, name: str, owner: str) -> bool:
         f"{owner}: {name} must be True or False, got {value!r} (a {type(value).__name__}); "
         "pass the bool itself."
     )
+
+
+def check_int(
+    value, name: str, owner: str, minimum: int | None = None, error: type | None = None
+) -> int:
+    """``value`` as an ``int``: an integer (numpy's and 0-dim integer tensors included) or an
+    integral float (``3.0``, e.g. from YAML); anything else raises naming ``owner`` and ``name``.
+
+    A non-number raises ``TypeError``, a non-integral number or one below ``minimum``
+    ``ValueError``; ``error`` (e.g. :class:`~torchrl_delay.layouts.LayoutError`) replaces both.
+
+    *Decision*: a non-integral float is refused, never truncated with ``int()``, because the usual
+    mistake is a unit or a computed size (``hidden_size=8.7``, ``num_envs=2.5``) that ``int`` would
+    silently turn into another value; booleans are refused because ``True`` is almost always an
+    option put in the wrong place.
+
+    Example:
+        >>> check_int(3.0, "hidden_size", "GRUWorldModel", minimum=1)
+        3
+        >>> check_int(8.7, "hidden_size", "GRUWorldModel")
+        Traceback (most recent call last):
+        ...
+        ValueError: GRUWorldModel: hidden_size must be a whole number, got 8.7.
+    """
+    bound = "" if minimum is None else f" >= {minimum}"
+    out = None
+    is_bool = isinstance(value, bool) or (
+        type(value).__name__ == "bool_" and type(value).__module__ == "numpy"
+    )
+    if not is_bool:
+        try:
+            out = operator.index(value)
+        except TypeError:
+            if isinstance(value, numbers.Real):
+                if not (math.isfinite(value) and float(value).is_integer()):
+                    raise (error or ValueError)(
+                        f"{owner}: {name} must be a whole number{bound}, got {value!r}."
+                    ) from None
+                out = int(value)
+    if out is None:
+        raise (error or TypeError)(
+            f"{owner}: {name} must be a whole number{bound}, got {value!r} (a "
+            f"{type(value).__name__})."
+        )
+    if minimum is not None and out < minimum:
+        raise (error or ValueError)(f"{owner}: {name} must be{bound}, got {out}.")
+    return int(out)
+
+
+def check_group_keys(mapping: Mapping, groups: list, what: str, owner: str) -> None:
+    """Refuse the keys of a per-group ``mapping`` that name no group of the layout (``groups``).
+
+    *Decision*: an unknown key is an error, not ignored, because a per-group mapping whose key is
+    not a layout group (a typo, or a group the layout leaves out, which passes through untouched)
+    would silently apply nothing to the group the user meant.
+
+    Example:
+        >>> check_group_keys({"agents": 1}, ["agents"], "delay", "DelayChannel")
+        >>> check_group_keys({"agent": 1}, ["agents"], "delay", "DelayChannel")
+        Traceback (most recent call last):
+        ...
+        ValueError: DelayChannel: the delay mapping names ['agent'], which is not a group of the layout (its groups: ['agents']); key the mapping by the layout's groups (a group the layout leaves out passes through untouched: add its GroupLayout to delay it).
+    """
+    extra = [k for k in mapping if k not in groups]
+    if extra:
+        raise ValueError(
+            f"{owner}: the {what} mapping names {extra}, which is not a group of the layout (its "
+            f"groups: {list(groups)}); key the mapping by the layout's groups (a group the layout "
+            "leaves out passes through untouched: add its GroupLayout to delay it)."
+        )
 
 
 #: Seeds are integers in ``[0, SEED_MAX]``: the range numpy's generators accept.

@@ -430,7 +430,12 @@ def _apply_overrides(cls: type, data: dict, overrides: Iterable[str]) -> dict:
         except yaml.YAMLError as e:
             raise ConfigError(f"{check.source}: the value is not valid YAML ({e})") from None
         if _accepts_str(tp) and value is not None and not isinstance(value, str):
-            value = raw.strip()  # `name=123` for a string field means the string "123"
+            # `name=123` for a string field means the string "123"; a value the field takes as
+            # parsed (a mapping for `str | dict`) stays parsed
+            try:
+                check.value(value, tp, key, allow_nonfinite)
+            except ConfigError:
+                value = raw.strip()
         if not _is_config(_unwrap_optional(tp)):
             check.value(value, tp, key, allow_nonfinite)  # an ill-typed value names the override
         node = data

@@ -59,7 +59,7 @@ import torch
 from torchrl.envs import EnvBase
 from torchrl.envs.transforms import Compose, Transform, TransformedEnv
 
-from torchrl_delay._utils import derive_seed, iter_transforms
+from torchrl_delay._utils import check_int, derive_seed, iter_transforms
 
 __all__ = ["SeededTransform", "SeededTransformedEnv", "seed_transforms"]
 
@@ -77,7 +77,7 @@ class SeededTransform(Transform):
     def __init__(self, *args, seed: int | None = None, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         # No seed: one is drawn from torch's global RNG at the first reset (see the module docstring)
-        self._seed = None if seed is None else int(seed)
+        self._seed = None if seed is None else check_int(seed, "seed", type(self).__name__)
         self.seed_version = 0
         self._seeded = seed is not None  # given a seed (seed= or set_seed), not the default one
         self._unseeded_warned = False
@@ -121,7 +121,7 @@ class SeededTransform(Transform):
 
     def set_seed(self, seed: int) -> None:
         """Restart the transform's random streams from ``seed`` (at its next reset or step)."""
-        self._seed = int(seed)
+        self._seed = check_int(seed, "seed", type(self).__name__)
         self._seeded = True
         self.seed_version += 1
 
@@ -166,6 +166,8 @@ class SeededTransformedEnv(TransformedEnv):
         super().__init__(*args, **kwargs)
 
     def set_seed(self, seed: int | None = None, static_seed: bool = False) -> int | None:
+        if seed is not None:  # named here, not in the base env's seeding (numpy, VMAS, ...)
+            seed = check_int(seed, "seed", "SeededTransformedEnv.set_seed")
         out = super().set_seed(seed, static_seed=static_seed)
         if seed is not None:
             seed_transforms(self, seed)

@@ -41,6 +41,7 @@ Example:
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 
 import torch
@@ -63,6 +64,7 @@ __all__ = [
     "StreamProcess",
     "TruncatedNormalDelay",
     "UniformDelay",
+    "check_max_delay",
     "check_stream_shape",
 ]
 
@@ -71,7 +73,13 @@ RandomSource = torch.Generator | StreamRandom
 
 
 def _real(owner: str, name: str, value: TensorLike) -> torch.Tensor:
-    """``value`` as a float64 tensor; every entry finite, else a ``ValueError`` naming it."""
+    """``value`` as a float64 tensor; every entry finite, else a ``ValueError`` naming it.
+
+    *Decision*: booleans are refused (a ``TypeError``), because ``FixedDelay(True)`` is an option
+    put in the wrong place, not a delay of one step.
+    """
+    if isinstance(value, bool) or (isinstance(value, torch.Tensor) and value.dtype == torch.bool):
+        raise TypeError(f"{owner}: {name} must be a number or a tensor of numbers, got {value!r}.")
     try:
         x = torch.as_tensor(value, dtype=torch.float64)
     except (TypeError, ValueError, RuntimeError) as err:
@@ -178,6 +186,59 @@ def check_stream_shape(
             f"{owner}: the {kind}model {model!r} has per-stream parameters {got}, which do not fit "
             f"{where} = {list(streams)}{f' ({detail})' if detail else ''}: give {forms}."
         )
+
+
+#: The largest ``max_delay`` of the delay channel's packet ring.
+MAX_DELAY_LIMIT = 254
+
+
+def check_max_delay(model: DelayModel, max_delay, where: str = "") -> int:
+    """The channel buffer ``max_delay`` for ``model``: the given one, checked against the model's
+    support, or (``None``) the model's largest delay; a ``ValueError`` says what to change.
+
+    The one check of the buffer size of :class:`~torchrl_delay.channel.DelayChannel` and of the
+    settings language's ``max:n``, so that a setting the channel would refuse fails when it is
+    parsed. ``where`` names the model's place in the message (``" (group 'agents')"``).
+
+    Example:
+        >>> check_max_delay(UniformDelay(1, 9), None)
+        9
+        >>> check_max_delay(UniformDelay(1, 9), 4)
+        Traceback (most recent call last):
+        ...
+        ValueError: Delay model UniformDelay(1, 9) reaches 9 steps, beyond the buffer (max_delay=4). Raise max_delay to 9 or bound the model.
+    """
+    given = max_delay
+    if max_delay is not None:
+        try:
+            max_delay = operator.index(max_delay) if not isinstance(max_delay, bool) else None
+        except TypeError:
+            ok = isinstance(max_delay, float) and math.isfinite(max_delay)
+            max_delay = int(max_delay) if ok and max_delay.is_integer() else None
+        if max_delay is None:
+            raise ValueError(
+                f"DelayChannel: max_delay must be a whole number of control steps, got {given!r}."
+            )
+    lo, hi = model.support_bounds()
+    if max_delay is not None and lo > max_delay:
+        raise ValueError(
+            f"Delay model {model!r}{where} never goes below {lo} steps but max_delay="
+            f"{max_delay}: every packet would be lost. Raise max_delay to at least {hi or lo}."
+        )
+    if max_delay is not None and hi is not None and hi > max_delay:
+        raise ValueError(
+            f"Delay model {model!r}{where} reaches {hi} steps, beyond the buffer "
+            f"(max_delay={max_delay}). Raise max_delay to {hi} or bound the model."
+        )
+    if hi is None and max_delay is None:
+        raise ValueError(
+            f"Delay model {model!r}{where} is unbounded: pass max_delay=... (its tail "
+            "above max_delay is counted as lost)."
+        )
+    out = hi if max_delay is None else max_delay
+    if not 0 <= out <= MAX_DELAY_LIMIT:
+        raise ValueError(f"max_delay must be in [0, {MAX_DELAY_LIMIT}] control steps, got {out}.")
+    return int(out)
 
 
 class StreamProcess:

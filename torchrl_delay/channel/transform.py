@@ -89,6 +89,7 @@ from torchrl.envs.utils import _sort_keys  # the order CatTensors sorts its keys
 
 from torchrl_delay._utils import (
     check_bool,
+    check_group_keys,
     env_reset_mask,
     iter_transforms,
     key_tuple,
@@ -99,11 +100,17 @@ from torchrl_delay.channel.models import (
     FixedDelay,
     LossModel,
     NoLoss,
+    check_max_delay,
     check_stream_shape,
 )
 from torchrl_delay.channel.random import StreamRandom, seeded_streams
 from torchrl_delay.channel.ring import PacketRing
-from torchrl_delay.layouts.base import GroupLayout, LayoutError, ObservationLayout
+from torchrl_delay.layouts.base import (
+    GroupLayout,
+    LayoutError,
+    ObservationLayout,
+    as_observation_layout,
+)
 from torchrl_delay.seeding import SeededTransform
 
 __all__ = ["ChannelKeys", "DelayChannel"]
@@ -194,9 +201,15 @@ class DelayChannel(SeededTransform):
         emit_packets: bool = True,
         seed: int | None = None,
     ) -> None:
-        if isinstance(layout, GroupLayout):
-            layout = ObservationLayout("custom", (layout,))
+        layout = as_observation_layout(layout, "DelayChannel")
         groups = list(layout.groups)
+        for g in groups:
+            if not g.blocks:
+                raise LayoutError(
+                    f"DelayChannel: group {g.group!r} of the layout has no blocks, so nothing of it "
+                    "is communicated; leave the group out of the layout (a group without a layout "
+                    "passes through the channel untouched) or give it its blocks."
+                )
         in_keys = [g.obs_key for g in groups]
         super().__init__(in_keys=in_keys, out_keys=in_keys, seed=seed)
         self.layout = layout
@@ -222,8 +235,13 @@ class DelayChannel(SeededTransform):
         self.max_delay = self._resolve_max_delay(max_delay)
         self._period = {}
         for g in groups:
+            if isinstance(period, Mapping) and g.group not in period:
+                raise KeyError(f"No period for group {g.group!r}; the mapping has {list(period)}.")
             p = period[g.group] if isinstance(period, Mapping) else period
             self._period[g.group] = self._check_period(g, p)
+        for what, value in (("delay", delay), ("loss", loss), ("period", period)):
+            if isinstance(value, Mapping):  # a group missing from it was named above
+                check_group_keys(value, [g.group for g in groups], what, "DelayChannel")
         self._state: dict[str | None, _GroupState] = {}
 
     # ------------------------------------------------------------------ configuration
@@ -268,38 +286,13 @@ class DelayChannel(SeededTransform):
         return x.long()
 
     def _resolve_max_delay(self, max_delay: int | None) -> int:
-        if max_delay is not None and (
-            isinstance(max_delay, bool)
-            or not isinstance(max_delay, (int, float))
-            or not float(max_delay).is_integer()
-        ):
-            raise ValueError(
-                f"DelayChannel: max_delay must be a whole number of control steps, got {max_delay!r}."
-            )
-        his = []
-        for group, model in self._delay.items():
-            lo, hi = model.support_bounds()
-            if max_delay is not None and lo > max_delay:
-                raise ValueError(
-                    f"Delay model {model!r} (group {group!r}) never goes below {lo} steps but max_delay="
-                    f"{max_delay}: every packet would be lost. Raise max_delay to at least {hi or lo}."
-                )
-            if max_delay is not None and hi is not None and hi > max_delay:
-                raise ValueError(
-                    f"Delay model {model!r} (group {group!r}) reaches {hi} steps, beyond the buffer "
-                    f"(max_delay={max_delay}). Raise max_delay to {hi} or bound the model."
-                )
-            if hi is None and max_delay is None:
-                raise ValueError(
-                    f"Delay model {model!r} (group {group!r}) is unbounded: pass max_delay=... (its tail "
-                    f"above max_delay is counted as lost)."
-                )
-            his.append(hi)
-        if max_delay is None:
-            max_delay = max(h for h in his if h is not None)
-        if not 0 <= max_delay <= 254:
-            raise ValueError(f"max_delay must be in [0, 254] control steps, got {max_delay}.")
-        return int(max_delay)
+        """The buffer: ``max_delay`` checked against every group's delay model, or the largest
+        delay of the models (:func:`~torchrl_delay.channel.models.check_max_delay`)."""
+        his = [
+            check_max_delay(model, max_delay, f" (group {group!r})")
+            for group, model in self._delay.items()
+        ]
+        return max(his) if max_delay is None else his[0]
 
     def draws_random(self) -> bool:
         """Whether the channel draws random numbers: a delay model other than a fixed delay, a loss

@@ -86,6 +86,8 @@ import functools
 import importlib
 from typing import TYPE_CHECKING
 
+from torchrl_delay._utils import check_int, check_seed
+
 if TYPE_CHECKING:
     from torchrl.envs import EnvBase
 
@@ -115,6 +117,9 @@ def _episode_length(task_kwargs: dict, name: str) -> dict:
         raise ValueError(f"Give the episode length once; got {[*aliases, name]}.")
     for k in aliases:
         kwargs[name] = kwargs.pop(k)
+    if kwargs.get(name) is not None:  # a whole number of steps, never truncated by the backend
+        given = next(k for k in ("max_steps", "max_episode_steps", name) if k in task_kwargs)
+        kwargs[name] = check_int(kwargs[name], given, "make_env", minimum=1)
     return kwargs
 
 
@@ -269,8 +274,11 @@ def make_env(
     """
     _check_task(task)
     family, name = task.split("/", 1)
+    num_envs = check_int(num_envs, "num_envs", "make_env")
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}.")
+    if seed is not None:
+        seed = check_seed(check_int(seed, "seed", "make_env"), "make_env: seed")
     if family == "vmas":
         return _make_vmas(name, num_envs, device, seed, **task_kwargs)
     if family == "mpe":

@@ -28,6 +28,7 @@ Example:
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass
 from typing import Literal
 
@@ -170,6 +171,16 @@ class ExperimentConfig:
         for i, seed in enumerate(self.seeds):
             check_seed(seed, f"seeds[{i}]")
         check_seed(self.calibration_seed, "calibration_seed")
+        for name in ("methods", "settings", "seeds"):
+            values = getattr(self, name)
+            repeated = sorted({v for v in values if values.count(v) > 1}, key=values.index)
+            if repeated:
+                # *Decision*: refused, not deduplicated, because a repeated seed (or a job run twice)
+                # would count as another sample in every mean and spread of the tables.
+                raise ValueError(
+                    f"{name} lists {repeated} more than once; give each once (a repeated entry "
+                    "would be counted twice in every mean and ± of the tables)"
+                )
         for name in ("episodes", "max_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -180,6 +191,15 @@ class ExperimentConfig:
         if self.env is None and self.task is None:
             raise ValueError(
                 "give task (a registered task) or env (your own 'module:function' env factory)"
+            )
+        # (a "module:function" task resolves as an env factory, like env)
+        if self.env is None and self.task not in TASKS and ":" not in str(self.task):
+            close = difflib.get_close_matches(str(self.task), TASKS, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ValueError(
+                f"task {self.task!r} is not a registered task{hint}; the tasks are "
+                f"{', '.join(TASKS)}. For your own env give env ('module:function') with layout "
+                "and policy, and task null or a label"
             )
         if self.env is not None:
             if self.task in TASKS:

@@ -113,6 +113,7 @@ from torchrl_delay.channel.models import (
     ScheduledDelay,
     TruncatedNormalDelay,
     UniformDelay,
+    check_max_delay,
 )
 from torchrl_delay.channel.trace import NetworkTrace, trace_models
 from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
@@ -432,7 +433,14 @@ def parse_setting(spec: str) -> DelaySetting:
             )
         _ = setting.max_delay  # the trace's delays fit a channel buffer (or max:n is given)
     else:
-        setting.channel_models()  # validate the numbers now
+        delay, _ = setting.channel_models()  # validate the numbers now
+        if setting.max_delay_override is not None:  # the buffer the channel will be given
+            try:
+                check_max_delay(delay, setting.max_delay_override)
+            except ValueError as err:
+                raise ValueError(
+                    f"setting {spec!r}: {err}".replace("Raise max_delay", "Raise max:n")
+                ) from None
     if setting.action is not None and setting.action_delay().support_bounds()[1] is None:
         raise ValueError(
             f"setting {spec!r}: the command delay must be bounded (e.g. uniform:lo:hi)."
@@ -458,6 +466,10 @@ _METHOD_OPTIONS = {"h": "horizon", "a": "lookahead"}
 def parse_method(spec: str) -> MethodSpec:
     """Parse ``"<method>"``, ``"<filtering method>:h=<horizon>"`` or ``"...:a=<lookahead>"``;
     errors say what is accepted."""
+    if not isinstance(spec, str):
+        raise TypeError(
+            f"a method is a string such as 'gru_kalman' or 'gru_kalman:h=3', got {spec!r}."
+        )
     base, *opts = spec.strip().split(":")
     if base not in METHODS:
         raise ValueError(f"unknown method {spec!r}; choose from {METHODS}.")
@@ -476,6 +488,8 @@ def parse_method(spec: str) -> MethodSpec:
                 f"method {spec!r}: {base!r} has no filter, so no {_METHOD_OPTIONS[key]}."
             )
         values[key] = value if value == "cmd" else int(value)
+        if key == "a" and value != "cmd" and values[key] > 255:  # BeliefFilter's bound
+            raise ValueError(f"method {spec!r}: the look-ahead is at most 255 steps.")
     if len(values) > 1:
         raise ValueError(f"method {spec!r}: a horizon and a look-ahead exclude each other.")
     return MethodSpec(spec.strip(), base, values.get("h"), values.get("a", 0))

@@ -153,6 +153,7 @@ Example:
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 from typing import Literal
 
@@ -161,7 +162,14 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from torchrl_delay._utils import check_bool, env_reset_mask, iter_transforms, key_tuple, parent_env
+from torchrl_delay._utils import (
+    check_bool,
+    check_group_keys,
+    env_reset_mask,
+    iter_transforms,
+    key_tuple,
+    parent_env,
+)
 from torchrl_delay.channel.transform import ChannelKeys, DelayChannel
 from torchrl_delay.filtering.models import (
     DtypeCast,
@@ -175,6 +183,7 @@ from torchrl_delay.layouts.base import (
     GroupLayout,
     LayoutError,
     ObservationLayout,
+    as_observation_layout,
     identity_differences,
 )
 
@@ -375,8 +384,7 @@ class BeliefFilter(Transform):
         outputs: Sequence[Output] = (),
         keys: ChannelKeys | None = None,
     ) -> None:
-        if isinstance(layout, GroupLayout):
-            layout = ObservationLayout("custom", (layout,))
+        layout = as_observation_layout(layout, "BeliefFilter")
         obs_keys = [g.obs_key for g in layout.groups]
         super().__init__(in_keys=obs_keys, out_keys=obs_keys)
         if mode not in ("kalman", "standalone"):
@@ -387,7 +395,12 @@ class BeliefFilter(Transform):
             ("measurement_ratio", measurement_ratio, lambda v: v >= 0),
             ("covariance_cap", covariance_cap, lambda v: v > 0),
         ):
-            if not isinstance(value, (int, float)) or not math.isfinite(value) or not ok(value):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, numbers.Real)
+                or not math.isfinite(value)
+                or not ok(value)
+            ):
                 bound = ">= 0" if name == "measurement_ratio" else "> 0"
                 raise ValueError(
                     f"BeliefFilter: {name} must be a finite number {bound}, got {value!r}."
@@ -412,18 +425,33 @@ class BeliefFilter(Transform):
                 "lookahead predicts past now and horizon caps the prediction before now: use one."
             )
         self.lookahead = int(lookahead)
+        if isinstance(outputs, str):
+            raise TypeError(
+                f"BeliefFilter: outputs is a sequence of names, got the string {outputs!r}; pass "
+                f"outputs=({outputs!r},)."
+            )
         bad = set(outputs) - {"variance", "age", "error"}
         if bad:
             raise ValueError(
                 f"Unknown outputs {sorted(bad)}; choose from 'variance', 'age', 'error'."
             )
         self.layout, self.mode, self.rollout = layout, mode, rollout
-        models = model if isinstance(model, dict) else {g.group: model for g in layout.groups}
+        groups = [g.group for g in layout.groups]
+        models = model if isinstance(model, dict) else {g: model for g in groups}
+        if isinstance(process_noise, dict):
+            missing = [g for g in groups if g not in process_noise]
+            if missing:
+                raise KeyError(
+                    f"No process noise for groups {missing}; the mapping has "
+                    f"{list(process_noise)}: give one per group of the layout."
+                )
+            check_group_keys(process_noise, groups, "process_noise", "BeliefFilter")
         missing = [g.group for g in layout.groups if g.group not in models]
         if missing:
             raise KeyError(
                 f"No transition model for groups {missing}; the mapping has {list(models)}."
             )
+        check_group_keys(models, groups, "model", "BeliefFilter")
         for g in layout.groups:
             self._check_model(g, models[g.group])
         self._models = torch.nn.ModuleDict({_module_key(g): models[g] for g in models})

@@ -42,12 +42,15 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import TYPE_CHECKING
 
 import torch
+
+from torchrl_delay._utils import check_int
 
 if TYPE_CHECKING:  # annotations only: a layout is built and read without importing torchrl
     from tensordict.utils import NestedKey
@@ -97,6 +100,21 @@ class Segment:
     period: float | None = None
 
     def __post_init__(self) -> None:
+        where = f"Segment(start={self.start!r}, size={self.size!r})"
+        for name in ("start", "size", "anchor", "sign"):
+            value = getattr(self, name)
+            if value is not None or name != "anchor":
+                object.__setattr__(self, name, check_int(value, name, where, error=LayoutError))
+        if self.period is not None:
+            try:
+                period = float(self.period)
+            except (TypeError, ValueError):
+                period = math.nan
+            if not math.isfinite(period) or period <= 0:
+                raise LayoutError(
+                    f"{where}: period must be a finite number > 0 (a circular feature's period, "
+                    f"e.g. math.pi) or None, got {self.period!r}."
+                )
         if self.size <= 0 or self.start < 0:
             raise LayoutError(
                 f"Segment(start={self.start}, size={self.size}): need start >= 0, size > 0."
@@ -135,12 +153,30 @@ class Block:
     source: str | tuple[str, ...] = "self"
 
     def __post_init__(self) -> None:
+        if isinstance(self.segments, Segment) or not isinstance(self.segments, (tuple, list)):
+            raise LayoutError(
+                f"Block {self.name!r}: segments must be a tuple of Segment, got "
+                f"{self.segments!r}; e.g. segments=(Segment(0, 2),) (mind the comma)."
+            )
         if not self.segments:
             raise LayoutError(f"Block {self.name!r} has no segments.")
+        for seg in self.segments:
+            if not isinstance(seg, Segment):
+                raise LayoutError(
+                    f"Block {self.name!r}: segments must be Segment objects, got {seg!r}; write "
+                    "Segment(start, size) (or segments((start, size), ...))."
+                )
         object.__setattr__(self, "segments", tuple(self.segments))
-        sources = (self.source,) if isinstance(self.source, str) else tuple(self.source)
+        if isinstance(self.source, str):
+            sources = (self.source,)
+        elif isinstance(self.source, (tuple, list)):
+            sources = tuple(self.source)
+        else:
+            sources = (self.source,)
         for s in sources:
-            if not (s == "self" or s.startswith("agent:") or s.startswith("entity:")):
+            if not isinstance(s, str) or not (
+                s == "self" or s.startswith("agent:") or s.startswith("entity:")
+            ):
                 raise LayoutError(
                     f"Block {self.name!r}: source {s!r} must be 'self', 'agent:<name>' or 'entity:<name>'."
                 )
@@ -189,10 +225,32 @@ class GroupLayout:
     feature_block: torch.Tensor = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        where = f"layout of group {self.group!r}"
+        object.__setattr__(
+            self, "obs_dim", check_int(self.obs_dim, "obs_dim", where, 1, LayoutError)
+        )
+        if self.n_agents is not None:
+            n = check_int(self.n_agents, "n_agents", where, 1, LayoutError)
+            object.__setattr__(self, "n_agents", n)
+        if isinstance(self.blocks, Block) or not isinstance(self.blocks, (tuple, list)):
+            raise LayoutError(
+                f"{where}: blocks must be a tuple of Block, got {self.blocks!r}; e.g. "
+                "blocks=(Block(...),) (mind the comma)."
+            )
+        for block in self.blocks:
+            if not isinstance(block, Block):
+                raise LayoutError(f"{where}: blocks must be Block objects, got {block!r}.")
         object.__setattr__(self, "blocks", tuple(self.blocks))
         if self.local and isinstance(self.local[0], str):
             object.__setattr__(self, "local", (tuple(self.local),))
-        where = f"layout of group {self.group!r}"
+        for entry in self.local:
+            if not (isinstance(entry, (tuple, list)) and len(entry) == 3):
+                raise LayoutError(
+                    f"{where}: local features are (name, start, size) triples, got {entry!r}; "
+                    "e.g. local=(('pos', 0, 2), ('vel', 2, 2))."
+                )
+            check_int(entry[1], f"local feature {entry[0]!r} start", where, 0, LayoutError)
+            check_int(entry[2], f"local feature {entry[0]!r} size", where, 1, LayoutError)
         names = [b.name for b in self.blocks]
         if len(set(names)) != len(names):
             raise LayoutError(f"{where}: block names must be unique, got {names}.")
@@ -394,6 +452,16 @@ class ObservationLayout:
     meta: Mapping[str, object] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
+        if isinstance(self.groups, GroupLayout) or not isinstance(self.groups, (tuple, list)):
+            raise LayoutError(
+                f"Layout {self.task!r}: groups must be a tuple of GroupLayout, got "
+                f"{self.groups!r}; e.g. ObservationLayout(task, (group,)) (mind the comma)."
+            )
+        for g in self.groups:
+            if not isinstance(g, GroupLayout):
+                raise LayoutError(
+                    f"Layout {self.task!r}: groups must be GroupLayout objects, got {g!r}."
+                )
         object.__setattr__(self, "groups", tuple(self.groups))
         names = [g.group for g in self.groups]
         if len(set(names)) != len(names):
@@ -431,6 +499,31 @@ class ObservationLayout:
 
     def describe(self) -> str:
         return f"layout {self.task!r}\n" + "\n".join(g.describe() for g in self.groups)
+
+
+def as_observation_layout(layout, owner: str):
+    """``layout`` as an :class:`~torchrl_delay.layouts.ObservationLayout` (a ``GroupLayout`` is
+    wrapped in one); a ``TypeError`` naming ``owner`` for anything else, with ``get_layout`` named
+    for a task name given as a string.
+
+    Example:
+        >>> as_observation_layout("vmas/balance", "DelayChannel")
+        Traceback (most recent call last):
+        ...
+        TypeError: DelayChannel: layout must be an ObservationLayout or a GroupLayout, got 'vmas/balance'; for a registered task pass get_layout('vmas/balance') (torchrl_delay.layouts).
+    """
+    if isinstance(layout, GroupLayout):
+        return ObservationLayout("custom", (layout,))
+    if isinstance(layout, ObservationLayout):
+        return layout
+    hint = (
+        f"; for a registered task pass get_layout({layout!r}) (torchrl_delay.layouts)"
+        if isinstance(layout, str)
+        else ""
+    )
+    raise TypeError(
+        f"{owner}: layout must be an ObservationLayout or a GroupLayout, got {layout!r}{hint}."
+    )
 
 
 def _plain(obj):

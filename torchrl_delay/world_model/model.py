@@ -62,7 +62,7 @@ import torch.nn.functional as F
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from torchrl_delay._utils import check_bool
+from torchrl_delay._utils import check_bool, check_int
 from torchrl_delay.filtering.models import KNOWN_INPUTS, TransitionModel
 
 __all__ = ["STD_FLOOR", "GRUWorldModel", "pack_segments"]
@@ -116,13 +116,31 @@ class GRUWorldModel(TransitionModel):
         joint: bool = False,
     ) -> None:
         super().__init__()
-        sizes = [int(s) for s in block_sizes]
+        if isinstance(block_sizes, (str, bytes)) or not hasattr(block_sizes, "__iter__"):
+            raise TypeError(
+                f"GRUWorldModel: block_sizes is a list of block sizes (layout.block_sizes), got "
+                f"{block_sizes!r}."
+            )
+        sizes = [check_int(s, "block_sizes", "GRUWorldModel") for s in block_sizes]
         if not sizes or min(sizes) < 1:
             raise ValueError(f"block_sizes must be a non-empty list of sizes >= 1, got {sizes}.")
-        if hidden_size < 1 or num_layers < 1 or context_dim < 0:
-            raise ValueError("hidden_size and num_layers must be >= 1, context_dim >= 0.")
+        for name, value, least in (
+            ("hidden_size", hidden_size, 1),
+            ("num_layers", num_layers, 1),
+            ("context_dim", context_dim, 0),
+        ):
+            if check_int(value, name, "GRUWorldModel") < least:
+                raise ValueError("hidden_size and num_layers must be >= 1, context_dim >= 0.")
+        hidden_size, num_layers = int(hidden_size), int(num_layers)
         self.context_dim = int(context_dim)
+        if isinstance(known_inputs, str):
+            raise TypeError(
+                f"GRUWorldModel: known_inputs is a sequence of names from {KNOWN_INPUTS}, got the "
+                f"string {known_inputs!r}; pass known_inputs=({known_inputs!r},)."
+            )
         parts = tuple(known_inputs) if known_inputs is not None else ()
+        if len(set(parts)) != len(parts):
+            raise ValueError(f"GRUWorldModel: known_inputs {list(parts)} names an input twice.")
         if not parts and self.context_dim:
             parts = ("local",)
         unknown = [p for p in parts if p not in KNOWN_INPUTS]
