@@ -127,6 +127,11 @@ def test_bad_files_are_refused_with_a_clear_error(tmp_path):
     (tmp_path / "text.npz").write_text("not an archive")
     with pytest.raises(TraceError, match=r"not a readable \.npz"):
         NetworkTrace.load(tmp_path / "text.npz")
+    shipped = Path("artifacts/network/n3_10hz.npz").read_bytes()
+    for name, content in (("empty", b""), ("truncated", shipped[: len(shipped) // 2])):
+        (tmp_path / f"{name}.npz").write_bytes(content)
+        with pytest.raises(TraceError, match=r"not a readable \.npz archive \((EOFError|BadZip)"):
+            NetworkTrace.load(tmp_path / f"{name}.npz")
     np.savez(tmp_path / "partial.npz", send_time=np.zeros((2, 3)))
     with pytest.raises(TraceError, match="lacks"):
         NetworkTrace.load(tmp_path / "partial.npz")

@@ -91,6 +91,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -325,8 +326,11 @@ def _load_cached(path: str, mtime: float, size: int) -> NetworkTrace:
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as err:
-        raise TraceError(f"{where} is not a readable .npz archive: {err}") from err
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # absent, empty, truncated
+        raise TraceError(
+            f"{where} is not a readable .npz archive ({type(err).__name__}: {err}): regenerate it "
+            "with torchrl-delay-network-trace or give another trace file."
+        ) from err
     missing = [k for k in ("send_time", "received", "delay_us", "settings") if k not in arrays]
     if missing:
         raise TraceError(
