@@ -68,6 +68,9 @@ loss_function: smooth_l1
 double_q: true
 # the team reward the loss sees is multiplied by this
 reward_scale: 0.1
+# the loss sees (reward - running mean) / running std, the statistics updated on every sampled batch
+# (pymarl's standardise_rewards)
+standardise_rewards: false
 # potential-based reward shaping (training only); null: none
 shaping: null
 # exploration epsilon at frame 0, in [0, 1]
@@ -97,3 +100,8 @@ agent:
 mixer:
   # width of the mixing layer
   embed_dim: 32
+  # layers of the hypernetworks of the mixing weights: 1 (linear in the state, TorchRL's QMixer) or
+  # 2 (hypernet_embed hidden units and a ReLU, pymarl's hypernet_layers 2)
+  hypernet_layers: 1
+  # hidden width of 2-layer hypernetworks (pymarl's 64)
+  hypernet_embed: 64
