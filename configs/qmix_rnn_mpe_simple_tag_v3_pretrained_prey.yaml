@@ -2,7 +2,8 @@
 # prey RDC's Tag numbers are measured against) with the recipe of RDC's QMIX baseline (pymarl/epymarl:
 # src/config/algs/pd_qmix_gru4mpe.yaml and src/config/default.yaml of RDC-pymarl): the RNN agent
 # (64 -> GRU 64 -> Q) with a one-hot agent id, pymarl's two-layer hypernetworks (64 hidden), Adam
-# lr 1e-3, gamma 0.99, TD(lambda 0.6), double Q, the squared TD error, rewards standardised by
+# lr 1e-3, gamma 0.99, TD(lambda 0.6) that stops at the 25-step time limit (RDC's runner stores
+# terminated = terminated or truncated), double Q, the squared TD error, rewards standardised by
 # their running mean and std, epsilon 1 -> 0.05 over 50k frames, 5000-episode replay, batches of
 # 32 episodes, one gradient step per 8 collected episodes (32 envs, 4 steps per iteration) and hard
 # target updates every 200 episodes (25 gradient steps); no reward shaping. 32 envs x 25 steps =
@@ -55,6 +56,9 @@ lr: 0.001
 max_grad_norm: 10.0
 # discount factor, in (0, 1]
 gamma: 0.99
+# the TD target bootstraps through the episode's time limit (true) or the time limit ends the value
+# like a termination (false: pymarl/RDC's MPE runner, terminated = terminated or truncated)
+bootstrap_time_limit: false
 # the TD target: one-step or TD(lambda) along each episode
 value_estimator: td_lambda
 # TD(lambda)'s lambda, in [0, 1] (pymarl td_lambda)

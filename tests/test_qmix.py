@@ -287,3 +287,16 @@ def test_td_lambda_target_is_pymarls_lambda_return():
                 mix = (1 - lam) * boot + lam * expected[row, step + 1]
                 expected[row, step] = reward[row, step] + g * mix
     torch.testing.assert_close(target, expected)
+
+
+def test_time_limit_ends_the_value_when_not_bootstrapped():
+    """``bootstrap_time_limit: false`` stores ``terminated = done`` (pymarl/RDC's MPE runner), so the
+    TD target stops at the 25-step limit; the default keeps MPE's ``terminated`` (always false)."""
+    env = make_env(TASK, num_envs=2, seed=0, max_steps=5)
+    batch = env.rollout(10, break_when_any_done=False)
+    done = batch["next", "done"]
+    assert done.any() and not batch["next", "terminated"].any()  # MPE: truncation only
+    assert not team_transitions(batch, GROUP)["next", "terminated"].any()
+    cut = team_transitions(batch, GROUP, bootstrap_time_limit=False)
+    assert torch.equal(cut["next", "terminated"], done)
+    assert not batch["next", "terminated"].any()  # the collected batch is left as it is

@@ -380,6 +380,12 @@ class QMIXConfig(TrainConfig):
     lr: float = option(3e-4, help="Adam learning rate")
     max_grad_norm: float = option(10.0, help="gradient-norm clipping threshold")
     gamma: float = option(0.95, help="discount factor, in (0, 1]")
+    bootstrap_time_limit: bool = option(
+        True,
+        help="the TD target bootstraps through the episode's time limit (true) or the time limit "
+        "ends the value like a termination (false: pymarl/RDC's MPE runner, terminated = "
+        "terminated or truncated)",
+    )
     value_estimator: Literal["td0", "td_lambda"] = option(
         "td_lambda", help="the TD target: one-step or TD(lambda) along each episode"
     )

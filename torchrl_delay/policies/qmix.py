@@ -582,6 +582,7 @@ def team_transitions(
     potential: Callable[[torch.Tensor], torch.Tensor] | None = None,
     gamma: float = 1.0,
     state: tuple[str, str] | None = None,
+    bootstrap_time_limit: bool = True,
 ) -> TensorDictBase:
     """What the replay buffer stores from a collected ``[N, T]`` batch: the loss inputs only.
 
@@ -592,6 +593,8 @@ def team_transitions(
     Russell, 1999) leaves the optimal policies unchanged and only densifies the signal. It is a
     training device: evaluations and shipped returns use the env's reward. ``state`` (default: the
     observation) is the mixer's state entry, kept with its next value and read by ``potential``.
+    With ``bootstrap_time_limit=False`` the stored ``terminated`` is ``done``: the value ends at the
+    time limit as at a termination (pymarl/RDC's MPE runner: ``terminated or truncated``).
 
     Example:
         >>> from tensordict import TensorDict
@@ -623,6 +626,8 @@ def team_transitions(
         *(["is_init"] if "is_init" in batch else []),  # a recurrent agent's restarts
     )
     out.set(("next", "reward"), reward)
+    if not bootstrap_time_limit:
+        out.set(("next", "terminated"), out.get(("next", "done")).clone())
     return out
 
 
@@ -779,7 +784,13 @@ class QMIX(Algorithm):
     def update(self, batch, frames: int) -> dict[str, float]:
         cfg = self.config
         transitions = team_transitions(
-            batch, cfg.group, cfg.reward_scale, self.potential, cfg.gamma, state_key(cfg)
+            batch,
+            cfg.group,
+            cfg.reward_scale,
+            self.potential,
+            cfg.gamma,
+            state_key(cfg),
+            cfg.bootstrap_time_limit,
         )
         if self.teacher is not None:
             target = self.teacher_target
