@@ -16,6 +16,7 @@ Run from the repository root after the experiments (needs no ns-3)::
 from __future__ import annotations
 
 import csv
+import json
 import re
 import statistics
 from collections import defaultdict
@@ -45,24 +46,36 @@ def stream_delays(setting: str, task: str) -> str:
     return f"{got.mean():.2f} / {int(np.percentile(got, 90))} / {got.max()} | {100 * loss.loss_rate():.1f} %"
 
 
+def run_scale(run: str) -> str:
+    """``run: S x E, T steps`` from the run's ``settings.json`` (``run: not run`` without one)."""
+    path = OUT / run / "settings.json"
+    if not path.exists():
+        return f"{run}: not run"
+    config = json.loads(path.read_text())
+    return f"`{run}` {len(config['seeds'])} x {config['episodes']}, {config['max_steps']} steps"
+
+
 def main() -> None:
     lines = [
         "# Pre-trained policies behind an 802.11 network simulated in ns-3",
         "",
-        "Every method on three tasks, each stream's delays and losses replayed from the shipped "
-        "6-node ns-3 traces (`artifacts/network/`, `python scripts/network_traces.py`): 802.11n ad "
-        "hoc, MinstrelHt, nodes 5 m apart on a line, 200-byte unicast state packets from every node "
-        "to every other node; `_load`: two background stations sending 15 Mbit/s each. A block from "
+        "Every method on three tasks, each stream's delays and losses replayed from shipped ns-3 "
+        "traces (`artifacts/network/`, `python scripts/network_traces.py`): 802.11n ad hoc, "
+        "MinstrelHt, nodes 5 m apart on a line, 200-byte unicast state packets from every node to "
+        "every other node; `_load`: two background stations sending 15 Mbit/s each. A block from "
         "agent j uses the flow j → i, each entity (landmark, obstacle, package, line, the prey) is a "
-        "sender node of its own; on balance (3 agents, 2 entities) the sixth node is one more "
-        "station sending like the others. A delay is `ceil(delay / period)` steps, so an idle network "
+        "sender node of its own; the nodes a task does not use (balance's sixth node, the 8- and "
+        "16-node traces' extra nodes) are stations sending like the others. A delay is "
+        "`ceil(delay / period)` steps, so an idle network "
         "costs one step; every env and episode replays its own window of the trace (offset=random). "
         "The env steps once per trace period: a 50 Hz trace replays 20 ms of network per env step, "
         "the tasks' dynamics are not re-timed.",
         "",
-        "Runs: 4 seeds (0-3) x 32 episodes per (method, setting); balance 100 steps, MPE 25 steps.",
-        "Each run: `torchrl-delay-experiment --config configs/network/<run>.yaml`, then "
-        "`python scripts/network_summary.py`.",
+        "Runs (seeds x episodes per (method, setting), episode length): "
+        + "; ".join(run_scale(run) for run in RUNS)
+        + ". Each run: `torchrl-delay-experiment --config configs/network/<run>.yaml`, then "
+        "`python scripts/network_summary.py`; what the table says is read in the docs' results "
+        "page (`docs/results.md`, delays from a real network).",
         "",
         "| task | trace | stream delay (steps) mean / p90 / max | stream loss | R undelayed | R stale | cost (noise) | ρ kinematic | ρ gru_alone | ρ gru_kalman |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -104,21 +117,6 @@ def main() -> None:
         "(two standard errors of the per-seed paired gap, at least 1 % of the undelayed return), "
         "where ρ would be noise. Stream delay and loss: over the packets of the flows the task's "
         "streams replay (whole trace).",
-        "",
-        "Reading (4 seeds: the noise column is the cost's two-standard-error band):",
-        "",
-        "* On an idle 6-node network the delay is about a millisecond, so every packet is one step "
-        "late and none is lost; at 10 Hz the background load leaves that unchanged for the flows the "
-        "tasks use (their largest delay is 2 steps, too rare to move a return), which is why the "
-        "three 1-step rows of a task are equal. Balance pays 0.9 for that step (noise 0.45) and the "
-        "GRU filters win it back (ρ 0.99-1.01); Tag pays 5.9 (noise 3.3): the GRU alone recovers "
-        "0.86, the GRU-Kalman filter 0.62, the kinematic filter nothing (-0.05).",
-        "* Background load at 50 Hz (median 2 steps late, p90 9-10, up to 28, 2-4 % lost) costs "
-        "balance 10.9 of 44.8: GRU alone 0.99, GRU-Kalman 0.96, kinematic 0.66. On Tag it costs 9.2 "
-        "with a noise of 5.5: GRU alone 0.63, GRU-Kalman 0.60, kinematic about 0; these ρ are "
-        "measured on a gap only 1.7 noise bands wide and are rough.",
-        "* Spread: no trace costs the QMIX policy anything measurable (0.40 against a noise of 0.53 "
-        "under load), so its ρ are not read.",
         "",
         "Run times:",
         *notes,

@@ -1,7 +1,8 @@
 # MPE Tag with the scripted chase predators and their joint receiver world model (the task's paper
 # config: the QMIX predators rarely catch the prey, so their returns show no delay cost) behind
 # delays and losses replayed from ns-3 802.11n traces of 6 nodes (the 3 predators, the 2 obstacles
-# and the prey as sender nodes), 4 seeds x 32 episodes:
+# and the prey as sender nodes) and of 8 and 16 nodes (the same, the other nodes stations sending
+# like them), 8 seeds x 64 episodes:
 # torchrl-delay-experiment --config configs/network/mpe_simple_tag_v3_chase.yaml
 task: mpe/simple_tag_v3
 run: mpe_simple_tag_v3_chase
@@ -13,8 +14,10 @@ settings:
   - trace:artifacts/network/n6_10hz_load.npz
   - trace:artifacts/network/n6_50hz.npz
   - trace:artifacts/network/n6_50hz_load.npz
-seeds: [0, 1, 2, 3]
-episodes: 32
+  - trace:artifacts/network/n8_50hz_load.npz
+  - trace:artifacts/network/n16_10hz.npz
+seeds: [0, 1, 2, 3, 4, 5, 6, 7]
+episodes: 64
 max_steps: 25
 gamma_kinematic: 0.5
 out_dir: results/network/mpe_simple_tag_v3_chase

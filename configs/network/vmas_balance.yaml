@@ -1,6 +1,7 @@
 # The shipped VMAS balance MAPPO policy and GRU world model behind delays and losses replayed from
 # ns-3 802.11n traces of 6 nodes (the 3 agents, the package and the line as sender nodes, and one
-# more station sending like the others), 4 seeds x 32 episodes:
+# more station sending like the others) and of 8 and 16 nodes (the other nodes stations sending
+# like them), 4 seeds x 32 episodes:
 # torchrl-delay-experiment --config configs/network/vmas_balance.yaml
 task: vmas/balance
 policy: artifacts/policies/mappo_vmas_balance.pt
@@ -11,6 +12,8 @@ settings:
   - trace:artifacts/network/n6_10hz_load.npz
   - trace:artifacts/network/n6_50hz.npz
   - trace:artifacts/network/n6_50hz_load.npz
+  - trace:artifacts/network/n8_50hz_load.npz
+  - trace:artifacts/network/n16_10hz.npz
 seeds: [0, 1, 2, 3]
 episodes: 32
 max_steps: 100
