@@ -58,6 +58,9 @@ lr: 0.0003
 max_grad_norm: 10.0
 # discount factor, in (0, 1]
 gamma: 0.95
+# the TD target bootstraps through the episode's time limit (true) or the time limit ends the value
+# like a termination (false: pymarl/RDC's MPE runner, terminated = terminated or truncated)
+bootstrap_time_limit: true
 # the TD target: one-step or TD(lambda) along each episode
 value_estimator: td_lambda
 # TD(lambda)'s lambda, in [0, 1] (pymarl td_lambda)
