@@ -474,7 +474,13 @@ def test_filter_on_vmas_specs_parallel_and_collector():
     env = make()
     check_env_specs(env)
     policy = VmasHeuristicPolicy("balance")
-    collector = Collector(env, policy, frames_per_batch=4 * 20, total_frames=4 * 40)
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=4 * 20,
+        total_frames=4 * 40,
+        auto_register_policy_transforms=False,  # a feed-forward policy needs no InitTracker
+    )
     for batch in collector:
         assert batch["next", "agents", "belief_error"].shape == (4, 20, 3, 12)
         assert torch.isfinite(batch["next", "agents", "observation"]).all()
