@@ -17,7 +17,10 @@
   ``(group, "observation")`` flattened to ``n_agents * obs_dim`` (the mixer reads the observation entry
   directly with ``state_shape=(n_agents, obs_dim)``; no extra ``"state"`` key in the env or the buffer).
   This is pymarl/RDC's MPE state (``get_state`` concatenates the agents' observations); MPE
-  observations here are full-state, so it loses nothing.
+  observations here are full-state, so it loses nothing. ``mixer.hypernet_layers: 2``
+  (:class:`HyperQMixer`) gives pymarl's two-layer hypernetworks for the mixing weights instead of
+  TorchRL's linear ones: on Spread the linear ones make the recipe below collapse after about 200k
+  frames and the two-layer ones do not (``results/policies/qmix_diagnosis.md``).
 * **Loss**: :class:`~torchrl.objectives.multiagent.QMixerLoss` with ``delay_value=True`` (target copies
   of agent and mixer) and a TD(λ) target (``value_estimator: td_lambda``, pymarl's ``td_lambda: 0.6``;
   ``td0`` also works). TorchRL's QMixerLoss has no double-DQN option (its target is the target
