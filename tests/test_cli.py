@@ -247,3 +247,21 @@ def test_world_model_report_labels_known_inputs():
         assert label == "mujoco/InvertedPendulum-v5" + "".join(f" + {n}" for n in names)
     joint = world_model_report.label({**base, "config": {"context_dim": 3, "joint": True}})
     assert joint == "mujoco/InvertedPendulum-v5 joint + receiver context"
+
+
+def test_evaluate_policies_runs_a_recurrent_policy_through_its_inputs():
+    """The quality table's evaluation of a recurrent QMIX equals evaluate_policy with its inputs."""
+    import torch
+
+    from torchrl_delay.cli.evaluate_policies import evaluate_with_outcome
+    from torchrl_delay.layouts import get_layout
+    from torchrl_delay.policies import evaluate_policy, load_policy, policy_input_transforms
+
+    task = "mpe/simple_spread_v3"
+    policy = load_policy("artifacts/policies/qmix_rnn_mpe_simple_spread_v3.pt")
+    assert policy_input_transforms(policy, get_layout(task))  # it reads a recurrent state
+    env_kwargs = {"max_steps": 10}
+    rets, _ = evaluate_with_outcome(policy, task, 4, 7, env_kwargs)
+    inputs = lambda: policy_input_transforms(policy, get_layout(task))  # noqa: E731
+    expected = evaluate_policy(policy, task, 4, 7, env_kwargs, transforms=inputs)
+    assert torch.allclose(rets, expected)

@@ -86,18 +86,26 @@ def task_outcome(task: str, td) -> str:
 
 def evaluate_with_outcome(policy, task: str, episodes: int, seed: int, env_kwargs: dict):
     """:func:`~torchrl_delay.policies.evaluate_policy`'s returns (same seeding, same numbers) and
-    :func:`task_outcome`."""
+    :func:`task_outcome`. The policy acts through the input transforms it reads through (a
+    recurrent agent's state), as in the trainer's evaluations."""
     import torch
+    from torchrl.envs import Compose
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from torchrl_delay.envs import make_env
     from torchrl_delay.envs.evaluate import returns_from_rollout
     from torchrl_delay.layouts import get_layout
+    from torchrl_delay.policies import policy_input_transforms
+    from torchrl_delay.seeding import SeededTransformedEnv
 
     max_steps = int(env_kwargs.get("max_steps", 100))
     with torch.random.fork_rng(devices=[]), set_exploration_type(ExplorationType.DETERMINISTIC):
         torch.manual_seed(seed)
         env = make_env(task, num_envs=episodes, seed=seed, **env_kwargs)
+        inputs = policy_input_transforms(policy, get_layout(task))
+        if inputs:
+            env = SeededTransformedEnv(env, Compose(*inputs))
+            env.set_seed(seed)
         with torch.no_grad():
             td = env.rollout(max_steps, policy, break_when_any_done=False)
     return returns_from_rollout(td, get_layout(task)), task_outcome(task, td)
