@@ -169,7 +169,7 @@ def callable_label(obj: Any) -> str | None:
     ``"module:qualname"`` for a function of an importable module; ``"path/to/script.py:qualname"``
     for one defined in the script run as ``__main__`` (the path relative to the working directory
     when the script lies under it); ``None`` for a function with no importable name (defined in an
-    interactive session or inside another function, a lambda) or an object without a qualname.
+    interactive interpreter or inside another function, a lambda) or an object without a qualname.
 
     Example:
         >>> import math

@@ -449,7 +449,7 @@ def _label(obj) -> str:
     A function is named so that a config can load it again
     (:func:`~torchrl_delay.envs.resolve.callable_label`): ``"module:function"``, or
     ``"path/to/script.py:function"`` for a function of the script run as ``__main__``; one with no
-    importable name (an interactive session, a nested function) is named with a note saying so.
+    importable name (the interactive interpreter, a nested function) is named with a note saying so.
     """
     if isinstance(obj, ObservationLayout):
         return obj.task
