@@ -21,7 +21,11 @@ history-window analysis at delays 6 and 12, RDC's ρ beside), ``e_action_delay``
 experiments the paper ran on it (``d_horizon`` on MPE only), with the task config's seeds and
 episodes. Each experiment writes ``<out>/<run>/<experiment>/``: the runner's ``results.csv``,
 ``settings.json`` (the exact config), ``table.md``, a plot, and ``command.txt`` (the command that
-made it). ``KEY=VALUE`` overrides apply to every experiment's config.
+made it). ``KEY=VALUE`` overrides apply to every experiment's config. The experiments of a run share
+``<out>/<run>/cells/``, each finished job's result keyed by a fingerprint of its config, code and
+checkpoints (:mod:`torchrl_delay.experiments.cells`): a job two experiments share runs once, and the
+same command run again (after an interruption, or with more seeds) runs only the jobs not done yet
+(``resume=false``: all of them).
 
 ``--merge RUN OTHER...`` joins runs of one experiment split over seeds or settings
 (:func:`~torchrl_delay.experiments.runner.merge_runs`: same config otherwise, jobs computed twice

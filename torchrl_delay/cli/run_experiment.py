@@ -18,7 +18,9 @@ env: ``env``, ``layout`` and ``policy`` as ``module:function`` (``env`` called w
 
 The jobs (method, delay setting, seed) are independent and give the same numbers on every backend
 (``sequential``, ``process``, ``ray``) with the default ``--threads 1`` (workers always run one torch
-thread). Writes ``results.csv``, ``settings.json``, ``table.md`` and a plot to ``out_dir``.
+thread). Writes ``results.csv``, ``settings.json``, ``table.md`` and a plot to ``out_dir``, and
+each finished job's result to ``out_dir/cells/`` as it completes: the same command run again (after
+an interruption, or with more seeds) runs only the jobs not done yet (``resume=false``: all).
 """
 
 from __future__ import annotations

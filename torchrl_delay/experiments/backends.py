@@ -27,6 +27,8 @@ job order, with a progress bar over *completed* jobs on every backend:
 * Results come back in job order whatever the completion order, so outputs do not depend on the
   backend or on scheduling.
 * A failing job raises here (Ray wraps it in ``RayTaskError``); the jobs not yet started are cancelled.
+  ``on_result`` has by then seen every job that completed (in the process pool also those that were
+  running when the job failed), so a caller that stores results keeps all finished work.
 * ``spawn`` re-imports the calling script in each worker: a script that uses the ``"process"``
   backend must guard its entry point with ``if __name__ == "__main__":`` (as
   ``torchrl_delay.cli.run_experiment`` and ``benchmarks/run_experiment.py`` do).
@@ -46,6 +48,7 @@ Example (the sequential backend; ``"process"`` and ``"ray"`` take the same call,
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import os
 from collections.abc import Callable, Iterable, Sequence
@@ -74,6 +77,8 @@ def map_jobs(
     progress: bool = True,
     desc: str | None = None,
     describe: Callable[[J, R], str] | None = None,
+    on_result: Callable[[J, R], None] | None = None,
+    initial: int = 0,
 ) -> list[R]:
     """``[fn(job) for job in jobs]`` on ``backend``, results in job order.
 
@@ -90,38 +95,50 @@ def map_jobs(
         progress: show a progress bar over completed jobs.
         desc: the bar's label.
         describe: ``(job, result) -> str`` shown beside the bar after each completed job.
+        on_result: ``(job, result) -> None`` called in this process as each job completes, in
+            completion order (e.g. to store the result at once, so an interrupted sweep keeps it).
+        initial: jobs done before (results reused, not in ``jobs``): the bar starts at
+            ``initial`` of ``initial + len(jobs)``, and its rate and remaining time count only the
+            jobs run here.
 
     Raises:
-        ValueError: an unknown backend or a non-positive ``workers``.
+        ValueError: an unknown backend, a non-positive ``workers`` or a negative ``initial``.
         ImportError: ``backend="ray"`` without Ray installed.
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose from {BACKENDS}.")
     if workers is not None and workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}.")
+    if initial < 0:
+        raise ValueError(f"initial must be >= 0 (jobs done before), got {initial}.")
     jobs = list(jobs)
-    bar = tqdm(total=len(jobs), disable=not progress, desc=desc)
+    # tqdm's rate (and so its remaining time) counts only the updates after ``initial``: reused
+    # jobs count as done without making the rest look instantaneous
+    bar = tqdm(total=initial + len(jobs), initial=initial, disable=not progress, desc=desc)
+    advance = functools.partial(_advance, bar, describe, on_result)
     try:
         if backend == "sequential" or not jobs:
             results = []
             for job in jobs:
                 results.append(fn(job))
-                _advance(bar, describe, job, results[-1])
+                advance(job, results[-1])
             return results
         if backend == "process":
-            return _map_process(fn, jobs, workers or os.cpu_count() or 1, bar, describe)
-        return _map_ray(fn, jobs, workers, ray_address, ray_init_kwargs, bar, describe)
+            return _map_process(fn, jobs, workers or os.cpu_count() or 1, advance)
+        return _map_ray(fn, jobs, workers, ray_address, ray_init_kwargs, advance)
     finally:
         bar.close()
 
 
-def _advance(bar: tqdm, describe, job, result) -> None:
+def _advance(bar: tqdm, describe, on_result, job, result) -> None:
+    if on_result is not None:
+        on_result(job, result)
     bar.update(1)
     if describe is not None:
         bar.set_postfix_str(describe(job, result), refresh=False)
 
 
-def _map_process(fn, jobs: Sequence, workers: int, bar: tqdm, describe) -> list:
+def _map_process(fn, jobs: Sequence, workers: int, advance) -> list:
     results: list = [None] * len(jobs)
     ctx = multiprocessing.get_context("spawn")
     # The initializer is torch's own function (pickled by reference): a worker imports torch, and
@@ -137,15 +154,35 @@ def _map_process(fn, jobs: Sequence, workers: int, bar: tqdm, describe) -> list:
         try:
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    i = index[future]
-                    results[i] = future.result()  # re-raises a job's exception here
-                    _advance(bar, describe, jobs[i], results[i])
+                failed = _collect(done, index, jobs, results, advance)
+                if failed is not None:
+                    # the jobs not started are cancelled; those running finish (the pool waits
+                    # for them anyway) and their results are handed on before the error is raised
+                    for future in pending:
+                        future.cancel()
+                    _collect(wait(pending).done, index, jobs, results, advance)
+                    raise failed
         except BaseException:
             for future in pending:
                 future.cancel()
             raise
     return results
+
+
+def _collect(done, index: dict, jobs: Sequence, results: list, advance) -> BaseException | None:
+    """Hand on the results of the completed futures ``done``; the first job exception, if any."""
+    failed = None
+    for future in done:
+        if future.cancelled():
+            continue
+        error = future.exception()
+        if error is not None:
+            failed = failed or error
+            continue
+        i = index[future]
+        results[i] = future.result()
+        advance(jobs[i], results[i])
+    return failed
 
 
 def _ray_call(fn, job):
@@ -156,7 +193,7 @@ def _ray_call(fn, job):
     return fn(job)
 
 
-def _map_ray(fn, jobs: Sequence, workers, address, init_kwargs, bar: tqdm, describe) -> list:
+def _map_ray(fn, jobs: Sequence, workers, address, init_kwargs, advance) -> list:
     try:
         import ray
     except ImportError as err:
@@ -184,7 +221,7 @@ def _map_ray(fn, jobs: Sequence, workers, address, init_kwargs, bar: tqdm, descr
                 for ref in done:
                     i = index[ref]
                     results[i] = ray.get(ref)
-                    _advance(bar, describe, jobs[i], results[i])
+                    advance(jobs[i], results[i])
         except BaseException:
             for ref in pending:
                 ray.cancel(ref)

@@ -79,7 +79,18 @@ SHIPPED_CHECKPOINTS: dict[str, tuple[str, str | dict[str, str]]] = {
 #: Fields that only say how the jobs are executed, labelled and written; they never change a number
 #: (the per-worker cache key and :func:`~torchrl_delay.experiments.runner.merge_runs` ignore them).
 EXECUTION_FIELDS = frozenset(
-    {"run", "out_dir", "wandb", "progress", "backend", "workers", "ray_address", "ray_runtime_env"}
+    {
+        "run",
+        "out_dir",
+        "cells_dir",
+        "resume",
+        "wandb",
+        "progress",
+        "backend",
+        "workers",
+        "ray_address",
+        "ray_runtime_env",
+    }
 )
 
 
@@ -140,6 +151,16 @@ class ExperimentConfig:
         10_000, help="seed of the delay-free calibration rollout (kinematic Q, noise scales)"
     )
     out_dir: str = option("outputs/experiment", help="output directory")
+    cells_dir: str | None = option(
+        None,
+        help="where each finished job's result is stored, keyed by a fingerprint of its inputs "
+        "(torchrl_delay.experiments.cells); null: <out_dir>/cells",
+    )
+    resume: bool = option(
+        True,
+        help="skip the jobs whose result cells_dir holds under the same fingerprint (same config, "
+        "code and checkpoints); false: run every job again (results are stored either way)",
+    )
     wandb: bool = option(False, help="also log the scalars to Weights & Biases (offline mode)")
     progress: bool = option(True, help="show a progress bar over the jobs")
     backend: Literal["sequential", "process", "ray"] = option(

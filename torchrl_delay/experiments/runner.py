@@ -21,6 +21,18 @@ seeds ± std, and the recovery ratio ρ = (R − R_stale) / (R_undelayed − R_s
 methods), ``return_vs_delay.png`` (fixed-delay settings). Scalars also go through a torchrl
 ``CSVLogger`` (and ``WandbLogger`` in offline mode with ``wandb: true``).
 
+Resuming (:mod:`torchrl_delay.experiments.cells`): each job's result is stored as it finishes, one
+small JSON file per job in ``cells_dir`` (default ``<out_dir>/cells``), keyed by a fingerprint of
+everything its number depends on (the config fields that change numbers, the job, the package's
+code, the checkpoints and other files it reads). A run of the same config finds the jobs it has
+already done there and runs only the others, so a grid interrupted at any moment (a failing job, a
+kill, a lost machine) resumes where it stopped, and the outputs are those of an uninterrupted run;
+``resume: false`` runs every job again. The progress bar counts the reused jobs as done and its
+remaining time from the jobs it runs. The undelayed baseline does not depend on the delay setting
+(its env has no channel model, no noise, no command delay), so it is one job per seed, listed
+under the setting ``none``, whatever the settings; ``torchrl-delay-paper`` shares one store between
+the experiments of a task, so there it is evaluated once per seed for all of them.
+
 Backends (``backend``, see :mod:`torchrl_delay.experiments.backends`): the jobs (method, setting,
 seed) are independent, so they run ``sequential`` (default), in a local ``process`` pool of ``workers``
 processes, or as ``ray`` tasks (``ray_address``: ``None`` starts a local instance with ``workers``
@@ -72,6 +84,7 @@ from torchrl_delay.config import config_to_dict, load_config
 from torchrl_delay.envs import resolve_env_factory, resolve_layout, returns_from_rollout
 from torchrl_delay.envs.resolve import callable_label, is_callable_spec, resolve_callable
 from torchrl_delay.experiments.backends import map_jobs
+from torchrl_delay.experiments.cells import CellStore, run_fingerprint
 from torchrl_delay.experiments.config import (
     EXECUTION_FIELDS,
     SHIPPED_CHECKPOINTS,
@@ -335,15 +348,38 @@ def _run_job(run: tuple[str, dict, dict, str], job: tuple[str, DelaySetting, int
     key, config, objects, label = run
     method, setting, seed = job
     returns = _context(key, config, objects).evaluate(method, setting, seed)
+    return _row(
+        label,
+        job,
+        {
+            "mean_return": returns.mean().item(),
+            "std_return": returns.std().item() if returns.numel() > 1 else 0.0,
+            "episodes": returns.numel(),
+        },
+    )
+
+
+def _row(label: str, job: tuple[str, DelaySetting, int], result: Mapping) -> dict:
+    """The results row of ``job`` from its numbers (computed now, or a stored cell's)."""
+    method, setting, seed = job
     return {
         "task": label,
         "method": method,
         "setting": setting.name,
         "seed": seed,
-        "mean_return": returns.mean().item(),
-        "std_return": returns.std().item() if returns.numel() > 1 else 0.0,
-        "episodes": returns.numel(),
+        "mean_return": result["mean_return"],
+        "std_return": result["std_return"],
+        "episodes": result["episodes"],
     }
+
+
+def _cell_store(config: dict, objects: Mapping) -> CellStore | None:
+    """The run's store of finished jobs (:mod:`~torchrl_delay.experiments.cells`), or ``None``
+    when an object passed to the runner has no fingerprint (then nothing is stored or reused)."""
+    base = run_fingerprint(config, objects)
+    if base is None:
+        return None
+    return CellStore(config["cells_dir"] or os.path.join(config["out_dir"], "cells"), base)
 
 
 def run_experiment(
@@ -411,28 +447,54 @@ def run_experiment(
     with open(os.path.join(out_dir, "settings.json"), "w") as f:
         json.dump(config, f, indent=2)
     logger = _logger(config, out_dir)
+    label = experiment_label(config)
     jobs = list(_jobs(config))
+    start = time.perf_counter()
+    store = _cell_store(config, objects)
+    rows: list[dict | None] = [None] * len(jobs)
+    reused = 0.0  # the seconds the reused jobs took when they ran
+    if store is not None and config["resume"]:
+        for i, job in enumerate(jobs):
+            cell = store.load(job)
+            if cell is not None:
+                rows[i] = _row(label, job, cell["result"])
+                reused += cell["seconds"]
+    todo = [i for i, row in enumerate(rows) if row is None]
     numeric = {k: v for k, v in config.items() if k not in EXECUTION_FIELDS}
     key = json.dumps(numeric, sort_keys=True, default=str) + "#" + uuid.uuid4().hex
     ray_kwargs = {"runtime_env": config["ray_runtime_env"]} if config["ray_runtime_env"] else None
-    start = time.perf_counter()
+    last = [time.perf_counter()]
+
+    def finished(job: tuple[str, DelaySetting, int], row: dict) -> None:
+        # a job's seconds: this process's wall time since the previous job finished, so that the
+        # seconds of a grid's jobs add up to its wall time on every backend
+        now = time.perf_counter()
+        if store is not None:
+            store.store(job, row, seconds=now - last[0])
+        last[0] = now
+
     try:
-        rows = map_jobs(
-            functools.partial(_run_job, (key, numeric, objects, experiment_label(config))),
-            jobs,
+        computed = map_jobs(
+            functools.partial(_run_job, (key, numeric, objects, label)),
+            [jobs[i] for i in todo],
             config["backend"],
             workers=config["workers"],
             ray_address=config["ray_address"],
             ray_init_kwargs=ray_kwargs,
             progress=config["progress"],
-            desc=experiment_label(config),
+            desc=label,
             describe=lambda job, row: (
                 f"{row['method']} {row['setting']} seed {row['seed']}: {row['mean_return']:.2f}"
             ),
+            on_result=finished,
+            initial=len(jobs) - len(todo),
         )
     finally:
         _CONTEXTS.pop(key, None)  # the sequential backend's context: free its models
-    elapsed = time.perf_counter() - start
+    for i, row in zip(todo, computed, strict=True):
+        rows[i] = row
+    # a resumed run reports the time its results cost: this run's and the reused jobs' own
+    elapsed = time.perf_counter() - start + reused
     if logger is not None:  # one scalar series per (method, setting), one point per seed
         for row in rows:
             slug = "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in row["setting"])

@@ -274,6 +274,13 @@ class DelaySetting:
         """Whether the delay part replays a network trace (``trace:<file>``)."""
         return self.delay is not None and self.delay.partition(":")[0].strip() == "trace"
 
+    @property
+    def trace_file(self) -> str | None:
+        """The network trace file a ``trace:`` setting reads, else ``None``."""
+        if not self.is_trace:
+            return None
+        return _split(self.delay.partition(":")[2], ":")[0].strip()
+
     def channel_models(
         self, layout: ObservationLayout | GroupLayout | None = None
     ) -> tuple[DelayModel | dict, LossModel | dict | None]:

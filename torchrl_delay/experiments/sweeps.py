@@ -30,6 +30,9 @@ the paper ran on a subset of tasks only (``d_horizon``: MPE).
 Outputs go to ``<out_root>/<run>/<experiment>/`` (the runner's CSV, JSON, Markdown, PNG), ``<run>`` the
 task config's ``run`` (a second policy on the same task, e.g. ``mpe_simple_tag_v3_chase``) or the task
 with ``/`` → ``_``; the tables label a run by its task, and by ``task [run]`` when the names differ.
+The experiments of a run share one store of finished jobs, ``<out_root>/<run>/cells/``
+(:mod:`~torchrl_delay.experiments.cells`): a job two experiments both list (the undelayed baseline of
+a seed, ``stale`` at fixed delay 6) is evaluated once, and a re-run skips every job already done.
 :func:`summary_table` reads every ``a_fixed_delay/results.csv`` below ``out_root`` and gives, per
 task, the recovery ratio ρ = (R − R_stale)/(R_undelayed − R_stale) at delays 6 and 12 for GRU–Kalman,
 the damped kinematic Kalman filter and GRU alone, and ρ averaged over delays 2..12 (delays whose cost is
@@ -41,8 +44,9 @@ Example:
     ['a_fixed_delay', 'b_random_loss', 'c_noise', 'd_horizon', 'e_action_delay']
     >>> default_experiments("vmas/balance")
     ['a_fixed_delay', 'b_random_loss', 'c_noise']
-    >>> experiment_config(ExperimentConfig("vmas/balance"), "c_noise", "outputs/paper").out_dir
-    'outputs/paper/vmas_balance/c_noise'
+    >>> config = experiment_config(ExperimentConfig("vmas/balance"), "c_noise", "outputs/paper")
+    >>> config.out_dir, config.cells_dir
+    ('outputs/paper/vmas_balance/c_noise', 'outputs/paper/vmas_balance/cells')
 """
 
 from __future__ import annotations
@@ -145,7 +149,9 @@ def experiment_config(
 
     The experiment sets ``settings`` and ``methods``; ``out_dir`` is
     ``<out_root>/<run>/<experiment>`` (``run``: the task config's, or the task, or your env's
-    factory, with every character other than letters, digits, ``.``, ``_`` and ``-`` → ``_``).
+    factory, with every character other than letters, digits, ``.``, ``_`` and ``-`` → ``_``);
+    ``cells_dir``, unless the task config names one, is ``<out_root>/<run>/cells``, one store for
+    all experiments of the run.
     """
     if experiment not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {experiment!r}; choose from {sorted(EXPERIMENTS)}.")
@@ -155,6 +161,8 @@ def experiment_config(
         **EXPERIMENTS[experiment],
         "out_dir": os.path.join(out_root, slug, experiment),
     }
+    if config["cells_dir"] is None:
+        config["cells_dir"] = os.path.join(out_root, slug, "cells")
     return load_config(ExperimentConfig, config, overrides)
 
 

@@ -1,0 +1,345 @@
+"""The experiment grid does no repeated work: the cell store, resuming, the undelayed baseline once.
+
+Tiny runs of the shipped VMAS balance policy (2 episodes of 5 steps); jobs are counted by wrapping
+the runner's ``_Context.evaluate`` (one call is one rollout of one job).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_delay.config import config_to_dict, load_config
+from torchrl_delay.experiments import cells, runner, sweeps
+from torchrl_delay.experiments.backends import map_jobs
+from torchrl_delay.experiments.cells import CellStore, run_fingerprint
+from torchrl_delay.experiments.config import ExperimentConfig
+from torchrl_delay.experiments.runner import run_experiment
+from torchrl_delay.experiments.settings import parse_setting
+
+POLICY = "artifacts/policies/mappo_vmas_balance.pt"
+needs_policy = pytest.mark.skipif(not os.path.exists(POLICY), reason="needs the balance policy")
+
+TINY = {
+    "task": "vmas/balance",
+    "policy": POLICY,
+    "methods": ["undelayed", "stale", "kinematic"],
+    "settings": ["fixed:0", "fixed:3", "uniform:1:4+ge:0.2:2"],
+    "seeds": [0, 1],
+    "episodes": 2,
+    "max_steps": 5,
+    "progress": False,
+}
+#: jobs of TINY: per seed one undelayed, then 3 settings x 2 methods
+N_JOBS = 2 * (1 + 3 * 2)
+
+
+@pytest.fixture
+def evaluations(monkeypatch) -> list[tuple[str, str, int]]:
+    """Every rollout the runner makes in this process, as ``(method, setting, seed)``."""
+    calls: list[tuple[str, str, int]] = []
+    evaluate = runner._Context.evaluate
+
+    def counted(self, method, setting, seed):
+        calls.append((method, setting.name, seed))
+        return evaluate(self, method, setting, seed)
+
+    monkeypatch.setattr(runner._Context, "evaluate", counted)
+    return calls
+
+
+def _csv(out_dir) -> list[dict]:
+    with open(Path(out_dir, "results.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+def _table(out_dir) -> list[str]:
+    """``table.md`` without its first line's run time."""
+    lines = Path(out_dir, "table.md").read_text().splitlines()
+    return [lines[0].rsplit(" (", 1)[0], *lines[1:]]
+
+
+@needs_policy
+def test_undelayed_does_not_depend_on_any_part_of_a_setting():
+    """The reuse of one undelayed rollout per seed is sound: noise, loss, delay, command delay and
+    channel options all leave it unchanged (and they do change the stale view)."""
+    config = config_to_dict(load_config(ExperimentConfig, TINY))
+    ctx = runner._Context(runner._with_task_defaults(config))
+    settings = [
+        "none",
+        "fixed:6+noise:0.3",
+        "uniform:2:6+ge:0.3:2+fifo:false+max:9",
+        "action:fixed:3",
+        "fixed:4+period:2+hold:0.5",
+    ]
+    undelayed = [ctx.evaluate("undelayed", parse_setting(s), 0).tolist() for s in settings]
+    assert all(u == undelayed[0] for u in undelayed), undelayed
+    stale = ctx.evaluate("stale", parse_setting("fixed:6+noise:0.3"), 0).tolist()
+    assert stale != undelayed[0], (
+        "the setting does change a delayed method, so equality means something"
+    )
+
+
+@needs_policy
+def test_undelayed_once_per_seed_and_the_context_once_per_run(tmp_path, evaluations, monkeypatch):
+    built = []
+    init = runner._Context.__init__
+    monkeypatch.setattr(
+        runner._Context, "__init__", lambda self, *a, **k: built.append(1) or init(self, *a, **k)
+    )
+    rows = run_experiment({**TINY, "out_dir": str(tmp_path / "a")})
+    assert len(rows) == len(evaluations) == N_JOBS
+    undelayed = [e for e in evaluations if e[0] == "undelayed"]
+    assert undelayed == [("undelayed", "none", 0), ("undelayed", "none", 1)], (
+        "one undelayed rollout per seed for 3 settings"
+    )
+    assert len(built) == 1, "the context (policy, calibration rollout) is built once per run"
+    assert [r["setting"] for r in rows if r["method"] == "undelayed"] == ["none", "none"]
+    assert len(list((tmp_path / "a" / "cells").glob("*.json"))) == N_JOBS
+
+    evaluations.clear()
+    again = run_experiment({**TINY, "out_dir": str(tmp_path / "a")})
+    assert evaluations == [] and len(built) == 1, "all jobs reused: no rollout, no context"
+    assert again == rows
+
+
+@needs_policy
+def test_paper_experiments_of_a_task_share_the_jobs_they_have_in_common(
+    tmp_path, evaluations, monkeypatch
+):
+    """Two experiments of one task (the paper's command): the undelayed baseline of a seed and a job
+    both list (stale at fixed:3) run once; each experiment's outputs are those of a run alone."""
+    from torchrl_delay.cli import paper_experiments
+
+    monkeypatch.setitem(
+        sweeps.EXPERIMENTS,
+        "a_fixed_delay",
+        {"settings": ["fixed:0", "fixed:3"], "methods": TINY["methods"]},
+    )
+    monkeypatch.setitem(
+        sweeps.EXPERIMENTS,
+        "c_noise",
+        {"settings": ["fixed:3", "fixed:3+noise:0.2"], "methods": ["undelayed", "stale"]},
+    )
+    task = tmp_path / "task.yaml"
+    task.write_text(json.dumps({k: v for k, v in TINY.items() if k not in ("methods", "settings")}))
+    out = tmp_path / "paper"
+    argv = ["--task-config", str(task), "--experiments", "a_fixed_delay,c_noise", "--out", str(out)]
+    paper_experiments.main(argv)
+    assert sorted(e for e in evaluations if e[0] == "undelayed") == [
+        ("undelayed", "none", 0),
+        ("undelayed", "none", 1),
+    ], "one undelayed rollout per seed for both experiments"
+    assert evaluations.count(("stale", "fixed:3", 0)) == 1
+    assert len(evaluations) == 2 * (1 + 2 * 2) + 2 * 1, "c_noise ran only its noise setting"
+    assert (out / "vmas_balance" / "cells").is_dir()
+
+    evaluations.clear()
+    for name in ("a_fixed_delay", "c_noise"):  # each alone, nothing reused
+        config = sweeps.experiment_config(
+            load_config(ExperimentConfig, task),
+            name,
+            str(tmp_path / "alone"),
+            ["resume=false"],
+        )
+        run_experiment(config)
+        alone = tmp_path / "alone" / "vmas_balance" / name
+        assert _csv(alone) == _csv(out / "vmas_balance" / name), name
+        assert _table(alone) == _table(out / "vmas_balance" / name), name
+    assert len(evaluations) == 2 * (1 + 2 * 2) + 2 * (1 + 2), "resume=false runs every job"
+
+    evaluations.clear()
+    paper_experiments.main(argv)  # the same command again: everything is done
+    assert evaluations == []
+
+
+class _Interrupted(Exception):
+    pass
+
+
+@needs_policy
+def test_an_interrupted_grid_resumes_with_the_remaining_jobs(tmp_path, evaluations, monkeypatch):
+    reference = tmp_path / "reference"
+    run_experiment({**TINY, "out_dir": str(reference)})
+    k = 5
+    evaluate = runner._Context.evaluate
+
+    def dies_after_k(self, method, setting, seed):
+        if len(evaluations) >= k:
+            raise _Interrupted(f"killed after {k} jobs")
+        return evaluate(self, method, setting, seed)
+
+    out = tmp_path / "interrupted"
+    evaluations.clear()
+    monkeypatch.setattr(runner._Context, "evaluate", dies_after_k)
+    with pytest.raises(_Interrupted):
+        run_experiment({**TINY, "out_dir": str(out)})
+    assert len(list((out / "cells").glob("*.json"))) == k, "each finished job stored at once"
+    assert not (out / "results.csv").exists()
+    (out / "cells" / ".half-written.tmp").write_text('{"format": 1, "key"')  # a kill mid-write
+
+    monkeypatch.setattr(runner._Context, "evaluate", evaluate)
+    ran = []
+    monkeypatch.setattr(runner, "_run_job", _recording(runner._run_job, ran))
+    run_experiment({**TINY, "out_dir": str(out)})
+    jobs = [(m, s.name, seed) for m, s, seed in runner._jobs(TINY)]
+    assert ran == jobs[k:], "only the jobs not finished before run, in job order"
+    assert _csv(out) == _csv(reference), "the outputs of an uninterrupted run"
+    assert _table(out) == _table(reference)
+
+
+def _recording(run_job, ran: list):
+    def record(run, job):
+        ran.append((job[0], job[1].name, job[2]))
+        return run_job(run, job)
+
+    return record
+
+
+@needs_policy
+def test_a_changed_number_field_code_or_checkpoint_runs_the_jobs_again(
+    tmp_path, evaluations, monkeypatch
+):
+    out = str(tmp_path / "run")
+    first = run_experiment({**TINY, "out_dir": out})
+    evaluations.clear()
+    # execution fields never change a number: a new out_dir (same cells), progress, workers
+    run_experiment(
+        {**TINY, "out_dir": str(tmp_path / "elsewhere"), "cells_dir": os.path.join(out, "cells")}
+    )
+    run_experiment({**TINY, "out_dir": out, "progress": True, "workers": 3})
+    assert evaluations == []
+    # more seeds: only the new seed's jobs
+    run_experiment({**TINY, "seeds": [0, 1, 2], "out_dir": out})
+    assert {e[2] for e in evaluations} == {2} and len(evaluations) == N_JOBS // 2
+    evaluations.clear()
+    for field, value in (("max_steps", 6), ("gamma_kinematic", 0.7), ("calibration_seed", 3)):
+        run_experiment({**TINY, field: value, "out_dir": out})
+        assert len(evaluations) == N_JOBS, f"{field} changes numbers: every job runs again"
+        evaluations.clear()
+    monkeypatch.setattr(cells, "_own_digest", lambda: "edited code")
+    rows = run_experiment({**TINY, "out_dir": out})
+    assert len(evaluations) == N_JOBS, "changed code: every job runs again"
+    assert rows == first
+    monkeypatch.undo()
+    evaluations.clear()
+    monkeypatch.setattr(runner._Context, "evaluate", lambda *a: pytest.fail("reused"))
+    assert run_experiment({**TINY, "out_dir": out, "resume": True}) == first
+
+
+def test_the_fingerprint_follows_the_checkpoint_files_and_not_the_grid(tmp_path):
+    policy, model = tmp_path / "policy.pt", tmp_path / "model.pt"
+    policy.write_bytes(b"weights 1")
+    model.write_bytes(b"model 1")
+    config = runner._with_task_defaults(
+        config_to_dict(
+            load_config(
+                ExperimentConfig,
+                {"policy": str(policy), "world_model": str(model), "seeds": [0]},
+            )
+        )
+    )
+    job = ("stale", parse_setting("fixed:6"), 0)
+
+    def key(**changes) -> str:
+        return CellStore(tmp_path, run_fingerprint({**config, **changes})).key(job)
+
+    base = key()
+    assert key(seeds=[0, 1, 2], settings=["fixed:1"], out_dir="x", backend="process") == key(
+        backend="process"
+    ), "the grid axes and execution fields are not in a job's fingerprint"
+    assert key(episodes=5) != base and key(task="vmas/buzz_wire") != base
+    policy.write_bytes(b"weights 2")
+    assert key() != base, "new policy weights: a new fingerprint"
+    policy.write_bytes(b"weights 1")
+    assert key() == base
+    model.write_bytes(b"model 2")
+    assert key() != base, "new world-model weights: a new fingerprint"
+    no_gru = ["undelayed", "stale"]
+    assert key(methods=no_gru) == key(methods=no_gru, world_model="other.pt"), (
+        "an unused world model is not an input"
+    )
+    store = CellStore(tmp_path, run_fingerprint(config))
+    trace = "artifacts/network/n6_50hz_load.npz"
+    if os.path.exists(trace):
+        setting = parse_setting(f"trace:{trace}:offset=random+max:12")
+        assert store.fingerprint(("stale", setting, 0))["setting_files"][trace] == (
+            cells.file_digest(trace)
+        )
+
+
+def test_objects_are_fingerprinted_by_content_or_turn_the_store_off():
+    config = runner._with_task_defaults(
+        config_to_dict(load_config(ExperimentConfig, {"policy": "<Linear>"}))
+    )
+    torch.manual_seed(0)
+    a, b = torch.nn.Linear(2, 2), torch.nn.Linear(2, 2)
+    assert run_fingerprint(config, {"policy": a}) == run_fingerprint(config, {"policy": a})
+    assert run_fingerprint(config, {"policy": a}) != run_fingerprint(config, {"policy": b})
+    factory = run_fingerprint(config, {"env": runner.resolve_policy})
+    assert (
+        factory["objects"]["env"]["callable"] == "torchrl_delay.experiments.runner:resolve_policy"
+    )
+    with pytest.warns(UserWarning, match="cannot be fingerprinted"):
+        assert run_fingerprint(config, {"policy": lambda env: a}) is None
+
+
+def test_a_cell_is_whole_or_missing(tmp_path):
+    store = CellStore(tmp_path, {"config": {}})
+    job = ("stale", "fixed:2", 0)
+    store.store(job, {"mean_return": math.pi, "std_return": 0.0, "episodes": 3}, seconds=1.0)
+    assert store.load(job)["result"]["mean_return"] == math.pi, "floats round-trip exactly"
+    assert [p.name for p in tmp_path.iterdir()] == [store.path(job).name], "no temporary file left"
+    store.path(job).write_text(store.path(job).read_text()[:40])  # cut short
+    assert store.load(job) is None
+    cell = {"format": cells.CELL_FORMAT, "key": "another", "result": {}, "seconds": 0}
+    store.path(job).write_text(json.dumps(cell))
+    assert store.load(job) is None, "a cell of another key is not this job's"
+
+
+def test_progress_counts_reused_jobs_as_done_and_times_only_the_jobs_run(monkeypatch, capsys):
+    import tqdm.std
+
+    clock = [1000.0]
+    monkeypatch.setattr(tqdm.std, "time", lambda: clock[0])
+
+    def job(x: int) -> int:
+        clock[0] += 10.0  # every job takes 10 s
+        return x
+
+    stored = []
+    out = map_jobs(job, [1, 2], desc="grid", initial=3, on_result=lambda j, r: stored.append(j))
+    assert out == [1, 2] and stored == [1, 2]
+    err = capsys.readouterr().err
+    assert "3/5" in err, err
+    # 1 job in 10 s (not 4 done in 10 s): 1 job left, 10 s to go
+    assert "4/5 [00:10<00:10" in err, err
+    assert "5/5" in err
+    with pytest.raises(ValueError, match="initial"):
+        map_jobs(job, [1], initial=-1)
+
+
+def test_a_failing_job_keeps_the_results_finished_before(tmp_path):
+    stored = []
+    with pytest.raises(ValueError, match="negative"):
+        map_jobs(
+            math.factorial, [1, 2, -1, 3], on_result=lambda j, r: stored.append(j), progress=False
+        )
+    assert stored == [1, 2]
+    stored.clear()
+    with pytest.raises(ValueError, match="negative"):
+        map_jobs(
+            math.factorial,
+            [1, -1],
+            "process",
+            workers=1,
+            progress=False,
+            on_result=lambda j, r: stored.append(j),
+        )
+    assert stored == [1]
