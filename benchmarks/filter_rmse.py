@@ -121,6 +121,13 @@ def main() -> None:
     parser.add_argument(
         "--settings", nargs="+", default=list(SETTINGS), help=f"subset of {list(SETTINGS)}"
     )
+    parser.add_argument(
+        "--measurement-ratio",
+        type=float,
+        default=None,
+        help="R = c Q (0.4: the reference code's rule, as in docs/results.md's table); default: the "
+        "filter's R from the channel",
+    )
     parser.add_argument("--json", type=str, default=None)
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -135,10 +142,12 @@ def main() -> None:
 
         models["gru"] = load_world_model(args.world_model, task=TASK)
     q = calibrate(layout, models, args.num_envs, args.steps, seed=args.seed + 1000)
+    # R: the filter's default (from the channel) unless --measurement-ratio sets R = c Q
+    r = {} if args.measurement_ratio is None else {"measurement_ratio": args.measurement_ratio}
     filters = {
         "stale": lambda: None,
         **{
-            name: (lambda name=name: BeliefFilter(layout, models[name], process_noise=q[name]))
+            name: (lambda name=name: BeliefFilter(layout, models[name], process_noise=q[name], **r))
             for name in models
         },
     }
@@ -153,7 +162,7 @@ def main() -> None:
             tag = "" if args.rollout == "exact" or rollout == "exact" else " [propagated]"
             for name, mode in (("gru", "kalman"), ("gru_alone", "standalone")):
                 filters[name + tag] = lambda mode=mode, rollout=rollout: BeliefFilter(
-                    layout, models["gru"], process_noise=q["gru"], mode=mode, rollout=rollout
+                    layout, models["gru"], process_noise=q["gru"], mode=mode, rollout=rollout, **r
                 )
     unknown = set(args.settings) - set(SETTINGS)
     if unknown:

@@ -187,6 +187,7 @@ def _reference_run(model, rollout_mode, seed):
         noise=0.3,
         seed=seed - 3,
         process_noise=0.05,
+        measurement_ratio=0.4,  # the reference's R = 0.4 Q
         rollout=rollout_mode,
     )
     td = rollout(env, T)  # random actions in [-1, 1]
@@ -550,7 +551,9 @@ def test_horizon_caps_the_prediction_at_newest_packet_plus_horizon(horizon):
     ``min(t, newest + H)``, and the last one is held once that stamp has left the ring."""
     model = DampedKinematic(0.7)
     channel = DelayChannel(LAYOUT, UniformDelay(0, 5), BernoulliLoss(0.7), max_delay=5, seed=3)
-    env = filtered_env(channel, model, batch=2, process_noise=0.02, horizon=horizon)
+    env = filtered_env(
+        channel, model, batch=2, process_noise=0.02, measurement_ratio=0.4, horizon=horizon
+    )
     td = rollout(env, 40)
     pk = td["next", "agents", "packets"]
     B, T = td.shape

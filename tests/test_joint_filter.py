@@ -18,7 +18,7 @@ from torchrl_delay.channel import DelayChannel, FixedDelay, UniformDelay
 from torchrl_delay.envs import make_env
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, ZeroOrderHold
 from torchrl_delay.filtering.models import TransitionModel, known_inputs_of
-from torchrl_delay.filtering.transform import StreamLayout
+from torchrl_delay.filtering.streams import StreamLayout
 from torchrl_delay.layouts import get_layout
 from torchrl_delay.seeding import SeededTransformedEnv
 
@@ -72,6 +72,7 @@ def run(model, seed, T=36, B=3, fifo=True, **filt):
         noise=0.3,
         seed=seed,
         process_noise=0.05,
+        measurement_ratio=0.4,  # the reference's R = 0.4 Q
         **filt,
     )
     td = rollout(env, T)
@@ -231,7 +232,13 @@ def test_the_variance_output_is_a_copy_not_a_view_of_the_filter_ring():
             make_env("vmas/balance", num_envs=2, seed=0),
             Compose(
                 DelayChannel(layout, FixedDelay(3)),
-                BeliefFilter(layout, model, process_noise=0.1, outputs=("variance",)),
+                BeliefFilter(
+                    layout,
+                    model,
+                    process_noise=0.1,
+                    measurement_ratio=0.4,
+                    outputs=("variance",),
+                ),
             ),
         )
         var = env.rollout(6)["next", "agents", "belief_var"]

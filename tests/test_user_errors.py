@@ -28,7 +28,7 @@ from torchrl_delay.envs import make_env
 from torchrl_delay.experiments import ExperimentConfig
 from torchrl_delay.experiments.settings import parse_method, parse_setting
 from torchrl_delay.filtering import BeliefFilter, ZeroOrderHold
-from torchrl_delay.filtering.transform import StreamLayout
+from torchrl_delay.filtering.streams import StreamLayout
 from torchrl_delay.layouts import (
     Block,
     GroupLayout,

@@ -115,6 +115,12 @@ class ObservationNoise(SeededTransform):
             target = {"blocks": blocks, "local": ~blocks, "all": torch.ones_like(blocks)}[apply_to]
             self._std[g.group] = self.level * s * target
 
+    def variance(self, group: str | None) -> torch.Tensor:
+        """The noise variance ``(level * scale)^2`` of each observation feature of ``group``
+        ``[F]`` (0 where no noise is added): what a filter after the channel takes as its
+        measurement noise."""
+        return self._std[group] ** 2
+
     def _streams(self, g: GroupLayout, n: int, device, reset: torch.Tensor | None) -> StreamRandom:
         """The group's streams keyed for this call (``reset``: the envs starting an episode)."""
         rng, step = self._rng.get(g.group, (None, None))

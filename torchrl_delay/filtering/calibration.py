@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 
 from torchrl_delay.filtering.models import TransitionModel, known_inputs_of
-from torchrl_delay.filtering.transform import StreamLayout
+from torchrl_delay.filtering.streams import StreamLayout
 from torchrl_delay.layouts.base import GroupLayout
 
 __all__ = ["one_step_error"]
@@ -56,6 +56,27 @@ def one_step_error(
         comm = torch.cat([comm[:, :1], comm[:, :1] + steps.cumsum(1)], 1)
     x = streams.to_streams(comm)  # [B, T, A, K, D]
     x = x.permute(1, 0, 2, 3, 4).reshape(t, b * a * streams.k, streams.d)
+    context = _known_inputs(model, layout, streams, observations, actions)
+    live = (~done.bool()).permute(1, 0).repeat_interleave(a * streams.k, dim=1)  # [T, S]
+    blocks = torch.arange(streams.k).repeat(b * a)
+    h = model.init_hidden(x[0])
+    sq = torch.zeros(streams.k, streams.d)
+    count = torch.zeros(streams.k, 1)
+    for i in range(t - 1):
+        pred, h = model.step(x[i], h, blocks, None if context is None else context(i))
+        err = ((pred - x[i + 1]) ** 2) * live[i].unsqueeze(-1)
+        sq += err.view(b * a, streams.k, streams.d).sum(0)
+        count += live[i].view(b * a, streams.k).sum(0).unsqueeze(-1)
+        restart = ~live[i]  # the next step starts a new episode
+        if bool(restart.any()):
+            h = torch.where(restart.unsqueeze(-1), model.init_hidden(x[i + 1]), h)
+    return sq / count.clamp_min(1)
+
+
+def _known_inputs(model, layout: GroupLayout, streams: StreamLayout, observations, actions):
+    """The model's known inputs of step ``i -> i + 1`` per stream, as a function of ``i`` (``None``
+    when the model reads none): ``[local(i), local(i + 1)]`` and the action ``i``."""
+    b, t, a = observations.shape[:3]
     parts = known_inputs_of(model)
     local = act = None
     if "local" in parts:  # the receiver's local features [T, S, L], repeated over its blocks
@@ -68,23 +89,11 @@ def one_step_error(
             )
         act = actions.float().unsqueeze(-2) if layout.n_agents is None else actions.float()
         act = act.permute(1, 0, 2, 3).reshape(t, b * a, -1).repeat_interleave(streams.k, dim=1)
-    live = (~done.bool()).permute(1, 0).repeat_interleave(a * streams.k, dim=1)  # [T, S]
-    blocks = torch.arange(streams.k).repeat(b * a)
-    h = model.init_hidden(x[0])
-    sq = torch.zeros(streams.k, streams.d)
-    count = torch.zeros(streams.k, 1)
-    for i in range(t - 1):
+    if local is None and act is None:
+        return None
+
+    def context(i: int) -> torch.Tensor:
         ctx = [] if local is None else [local[i], local[i + 1]]
-        ctx = (
-            torch.cat(ctx + ([] if act is None else [act[i]]), -1)
-            if ctx or act is not None
-            else None
-        )
-        pred, h = model.step(x[i], h, blocks, ctx)
-        err = ((pred - x[i + 1]) ** 2) * live[i].unsqueeze(-1)
-        sq += err.view(b * a, streams.k, streams.d).sum(0)
-        count += live[i].view(b * a, streams.k).sum(0).unsqueeze(-1)
-        restart = ~live[i]  # the next step starts a new episode
-        if bool(restart.any()):
-            h = torch.where(restart.unsqueeze(-1), model.init_hidden(x[i + 1]), h)
-    return sq / count.clamp_min(1)
+        return torch.cat(ctx + ([] if act is None else [act[i]]), -1)
+
+    return context

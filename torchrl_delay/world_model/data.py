@@ -71,7 +71,7 @@ from torchrl_delay._utils import iter_transforms, key_tuple
 from torchrl_delay.channel import DelayChannel, FixedDelay
 from torchrl_delay.envs.resolve import is_callable_spec, resolve_env_factory, resolve_layout
 from torchrl_delay.filtering.models import action_classes, encode_action
-from torchrl_delay.filtering.transform import StreamLayout
+from torchrl_delay.filtering.streams import StreamLayout
 from torchrl_delay.layouts import get_layout
 from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
 from torchrl_delay.world_model.configs import StreamDataConfig

@@ -54,7 +54,7 @@ from torchrl.data.replay_buffers import SliceSampler
 from torchrl.record.loggers.csv import CSVLogger
 from tqdm.auto import tqdm
 
-from torchrl_delay.filtering.transform import StreamLayout
+from torchrl_delay.filtering.streams import StreamLayout
 from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
 from torchrl_delay.world_model.configs import WorldModelTrainConfig
 from torchrl_delay.world_model.data import resolve_group
