@@ -639,3 +639,45 @@ def test_recovery_interval_without_a_measurable_cost():
         recovery_interval({0: 1.0}, {1: 1.0}, {2: 1.0})
     with pytest.raises(ValueError, match="level"):
         recovery_interval(same, {0: 1.0, 1: 1.0, 2: 1.0}, same, level=1.5)
+
+
+def test_the_filter_options_reach_every_filter_of_the_runner(tmp_path, monkeypatch):
+    """``filter:`` of the config is what the kinematic and gru_* filters are built with; R changes
+    the Kalman rows only (stale and the GRU alone, which resets to each packet, stay)."""
+    built = []
+    original = runner.BeliefFilter
+
+    def recording(*args, **kwargs):
+        built.append(kwargs)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(runner, "BeliefFilter", recording)
+    config = {
+        "task": "vmas/balance",
+        "policy": POLICY,
+        "world_model": WORLD_MODEL,
+        "methods": ["stale", "kinematic", "gru_alone", "gru_kalman"],
+        "settings": ["fixed:4"],
+        "seeds": [0],
+        "episodes": 4,
+        "max_steps": 30,
+        "progress": False,
+    }
+    options = {
+        "measurement_ratio": 0.4,
+        "process_noise_scale": 2.0,
+        "rollout": "propagated",
+        "covariance_cap": 50.0,
+    }
+    rows = {}
+    for name, filt in (("default", {}), ("options", options)):
+        out = {**config, "out_dir": str(tmp_path / name), "filter": filt}
+        rows[name] = {row["method"]: row["mean_return"] for row in run_experiment(out)}
+    assert len(built) == 6 and all(b["measurement_noise"] == "channel" for b in built)
+    assert all(b["measurement_ratio"] is None for b in built[:3])
+    for b in built[3:]:
+        assert {k: b[k] for k in options} == options
+    assert rows["default"]["stale"] == rows["options"]["stale"]
+    assert rows["default"]["gru_kalman"] != rows["options"]["gru_kalman"]
+    with pytest.raises(Exception, match="not both"):
+        run_experiment({**config, "filter": {"measurement_ratio": 0.4, "measurement_noise": 0.1}})

@@ -37,7 +37,13 @@ from torchrl_delay.config import option
 from torchrl_delay.envs import TASKS
 from torchrl_delay.experiments.settings import METHODS, parse_method, parse_setting
 
-__all__ = ["EXECUTION_FIELDS", "SHIPPED_CHECKPOINTS", "ExperimentConfig", "experiment_label"]
+__all__ = [
+    "EXECUTION_FIELDS",
+    "SHIPPED_CHECKPOINTS",
+    "ExperimentConfig",
+    "FilterConfig",
+    "experiment_label",
+]
 
 #: The shipped (policy, world model) checkpoints of each registered task: what ``policy`` and
 #: ``world_model`` default to when they are null. A world model is one path, or ``{group: path}``.
@@ -95,6 +101,53 @@ EXECUTION_FIELDS = frozenset(
 
 
 @dataclass
+class FilterConfig:
+    """Options of the belief filter of the ``kinematic``, ``gru_alone`` and ``gru_kalman`` methods
+    (:class:`~torchrl_delay.filtering.BeliefFilter`'s; the prediction horizon and the look-ahead
+    are options of the method, ``gru_kalman:h=<H>``, ``gru_kalman:lookahead=<d>``)."""
+
+    measurement_noise: Literal["channel"] | float = option(
+        "channel",
+        help="R: 'channel' (the variance of the setting's observation noise, floored at 1e-3 Q; "
+        "torchrl_delay.filtering.noise) or a variance for every feature",
+    )
+    measurement_ratio: float | None = option(
+        None,
+        help="R = c Q instead of measurement_noise (the authors' reference code: 0.4); null: "
+        "measurement_noise",
+    )
+    process_noise_scale: float = option(
+        1.0, help="Q (the model's one-step error) is multiplied by this, >= 0"
+    )
+    rollout: Literal["exact", "propagated"] = option(
+        "exact",
+        help="exact (re-run the model from the verified state to now) or propagated (one model "
+        "step per stream and control step); torchrl_delay.filtering.rollout",
+    )
+    covariance_cap: float = option(100.0, help="P <= R + covariance_cap Q, > 0")
+
+    def __post_init__(self) -> None:
+        # imported here: a config is read (and --help answered) without importing torch
+        from torchrl_delay.filtering.noise import check_measurement_noise, check_number
+
+        check_measurement_noise(self.measurement_noise, self.measurement_ratio, [None])
+        if not isinstance(self.measurement_noise, str):
+            check_number(self.measurement_noise, "measurement_noise", 0, False)
+        check_number(self.process_noise_scale, "process_noise_scale", 0, False)
+        check_number(self.covariance_cap, "covariance_cap", 0, True)
+
+    def kwargs(self) -> dict:
+        """The :class:`~torchrl_delay.filtering.BeliefFilter` keyword arguments."""
+        return {
+            "measurement_noise": self.measurement_noise,
+            "measurement_ratio": self.measurement_ratio,
+            "process_noise_scale": self.process_noise_scale,
+            "rollout": self.rollout,
+            "covariance_cap": self.covariance_cap,
+        }
+
+
+@dataclass
 class ExperimentConfig:
     """Methods × delay settings × seeds × episodes of one env and one pre-trained policy."""
 
@@ -149,6 +202,10 @@ class ExperimentConfig:
     )
     calibration_seed: int = option(
         10_000, help="seed of the delay-free calibration rollout (kinematic Q, noise scales)"
+    )
+    filter: FilterConfig = option(
+        default_factory=FilterConfig,
+        help="options of the belief filter of the kinematic and gru_* methods",
     )
     out_dir: str = option("outputs/experiment", help="output directory")
     cells_dir: str | None = option(

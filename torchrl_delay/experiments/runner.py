@@ -185,23 +185,14 @@ class _Context:
                 self.layout, delay, loss, emit_packets=filtered, **setting.channel_kwargs()
             )
         )
+        options = {**self.config["filter"], "horizon": horizon, "lookahead": lookahead}
         if method == "kinematic":
             out.append(
-                BeliefFilter(
-                    self.layout,
-                    self.kinematic,
-                    process_noise=self.q_kinematic,
-                    horizon=horizon,
-                    lookahead=lookahead,
-                )
+                BeliefFilter(self.layout, self.kinematic, process_noise=self.q_kinematic, **options)
             )
         elif method in ("gru_alone", "gru_kalman"):
             mode = "standalone" if method == "gru_alone" else "kalman"
-            out.append(
-                BeliefFilter(
-                    self.layout, self.world_model, mode=mode, horizon=horizon, lookahead=lookahead
-                )
-            )
+            out.append(BeliefFilter(self.layout, self.world_model, mode=mode, **options))
         elif method != "stale":
             raise ValueError(f"unknown method {method!r}; choose from {METHODS}.")
         return out
