@@ -668,6 +668,7 @@ def test_the_filter_options_reach_every_filter_of_the_runner(tmp_path, monkeypat
         "process_noise_scale": 2.0,
         "rollout": "propagated",
         "covariance_cap": 50.0,
+        "block_models": "world_model",
     }
     rows = {}
     for name, filt in (("default", {}), ("options", options)):
@@ -676,7 +677,15 @@ def test_the_filter_options_reach_every_filter_of_the_runner(tmp_path, monkeypat
     assert len(built) == 6 and all(b["measurement_noise"] == "channel" for b in built)
     assert all(b["measurement_ratio"] is None for b in built[:3])
     for b in built[3:]:
-        assert {k: b[k] for k in options} == options
+        assert {k: b[k] for k in options if k != "block_models"} == {
+            k: v for k, v in options.items() if k != "block_models"
+        }
+    # the default chooses gru_kalman's model per block and reports it; world_model does not
+    with open(tmp_path / "default" / "model_choice.json") as f:
+        choice = json.load(f)["agents"]
+    assert set(choice["choice"]) == {b.name for b in get_layout("vmas/balance")["agents"].blocks}
+    assert set(choice["open_loop_error"]["package"]) == {"world_model", "kinematic", "hold"}
+    assert not (tmp_path / "options" / "model_choice.json").exists()
     assert rows["default"]["stale"] == rows["options"]["stale"]
     assert rows["default"]["gru_kalman"] != rows["options"]["gru_kalman"]
     with pytest.raises(Exception, match="not both"):

@@ -43,6 +43,7 @@ __all__ = [
     "ExperimentConfig",
     "FilterConfig",
     "experiment_label",
+    "filter_kwargs",
 ]
 
 #: The shipped (policy, world model) checkpoints of each registered task: what ``policy`` and
@@ -125,6 +126,14 @@ class FilterConfig:
         "step per stream and control step); torchrl_delay.filtering.rollout",
     )
     covariance_cap: float = option(100.0, help="P <= R + covariance_cap Q, > 0")
+    block_models: Literal["best_per_block", "world_model"] = option(
+        "best_per_block",
+        help="the transition model of gru_kalman: best_per_block (per block, the world model, the "
+        "damped kinematic or the hold, whichever has the lowest open-loop error on the "
+        "calibration roll-out; torchrl_delay.filtering.selection) or world_model (the world "
+        "model for every block); gru_alone always uses the world model",
+    )
+    selection_horizon: int = option(12, help="open-loop steps 1..H of best_per_block's error, >= 1")
 
     def __post_init__(self) -> None:
         # imported here: a config is read (and --help answered) without importing torch
@@ -135,16 +144,25 @@ class FilterConfig:
             check_number(self.measurement_noise, "measurement_noise", 0, False)
         check_number(self.process_noise_scale, "process_noise_scale", 0, False)
         check_number(self.covariance_cap, "covariance_cap", 0, True)
+        if self.selection_horizon < 1:
+            raise ValueError(f"selection_horizon must be >= 1, got {self.selection_horizon}")
 
-    def kwargs(self) -> dict:
-        """The :class:`~torchrl_delay.filtering.BeliefFilter` keyword arguments."""
-        return {
-            "measurement_noise": self.measurement_noise,
-            "measurement_ratio": self.measurement_ratio,
-            "process_noise_scale": self.process_noise_scale,
-            "rollout": self.rollout,
-            "covariance_cap": self.covariance_cap,
-        }
+
+#: The fields of :class:`FilterConfig` that are :class:`~torchrl_delay.filtering.BeliefFilter`
+#: keyword arguments (``block_models`` and ``selection_horizon`` choose the model instead).
+FILTER_KWARGS = (
+    "measurement_noise",
+    "measurement_ratio",
+    "process_noise_scale",
+    "rollout",
+    "covariance_cap",
+)
+
+
+def filter_kwargs(options: dict) -> dict:
+    """The :class:`~torchrl_delay.filtering.BeliefFilter` keyword arguments of a config's
+    ``filter`` mapping."""
+    return {k: options[k] for k in FILTER_KWARGS}
 
 
 @dataclass

@@ -90,9 +90,12 @@ from torchrl_delay.experiments.config import (
     SHIPPED_CHECKPOINTS,
     ExperimentConfig,
     experiment_label,
+    filter_kwargs,
 )
 from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_method, parse_setting
-from torchrl_delay.filtering import BeliefFilter, DampedKinematic, one_step_error
+from torchrl_delay.filtering import BeliefFilter, DampedKinematic, ZeroOrderHold, one_step_error
+from torchrl_delay.filtering.models import action_classes, known_inputs_of
+from torchrl_delay.filtering.selection import choose_per_block, rollout_data
 from torchrl_delay.layouts import GroupLayout, ObservationLayout
 from torchrl_delay.policies import load_policy, policy_input_transforms
 from torchrl_delay.seeding import SeededTransformedEnv
@@ -146,6 +149,7 @@ class _Context:
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             td = env.rollout(config["max_steps"], self.policy, break_when_any_done=False)
         done = td["next", "done"].reshape(*td.shape, -1).any(-1)
+        self.filter_models = self._filter_models(td, env)
         self.q_kinematic = {
             g.group: one_step_error(
                 self.kinematic, g, td.get(("next", *key_tuple(g.key("true_observation")))), done
@@ -158,6 +162,43 @@ class _Context:
             .std(0)
             for g in self.layout.groups
         }
+
+    def _filter_models(self, td, env):
+        """The transition model of ``gru_kalman`` per group: the world model, or per block the best
+        of it, the damped kinematic and the hold on this calibration roll-out (``filter.block_models``);
+        :func:`run_experiment` writes the choice to ``<out_dir>/model_choice.json``."""
+        options = self.config["filter"]
+        if self.world_model is None or options["block_models"] == "world_model":
+            return self.world_model
+        models = {}
+        for g in self.layout.groups:
+            wm = (
+                self.world_model[g.group]
+                if isinstance(self.world_model, dict)
+                else self.world_model
+            )
+            classes = None
+            reads_actions = "action" in known_inputs_of(wm)
+            if reads_actions:
+                classes = action_classes(env.full_action_spec[g.key("action")])
+            obs, done, actions = rollout_data(td, g, classes, reads_actions)
+            hold = ZeroOrderHold()
+            candidates = {"world_model": wm, "kinematic": self.kinematic, "hold": hold}
+            noise = [
+                None,
+                one_step_error(self.kinematic, g, obs, done),
+                one_step_error(hold, g, obs, done),
+            ]
+            models[g.group] = choose_per_block(
+                g,
+                candidates,
+                obs,
+                done,
+                horizon=options["selection_horizon"],
+                actions=actions,
+                process_noise=noise,
+            )
+        return models
 
     def transforms(self, method: str, setting: DelaySetting) -> list:
         """The method's transforms, then the inputs a delay-trained policy reads (history, ages)."""
@@ -185,14 +226,22 @@ class _Context:
                 self.layout, delay, loss, emit_packets=filtered, **setting.channel_kwargs()
             )
         )
-        options = {**self.config["filter"], "horizon": horizon, "lookahead": lookahead}
+        options = {
+            **filter_kwargs(self.config["filter"]),
+            "horizon": horizon,
+            "lookahead": lookahead,
+        }
         if method == "kinematic":
             out.append(
                 BeliefFilter(self.layout, self.kinematic, process_noise=self.q_kinematic, **options)
             )
         elif method in ("gru_alone", "gru_kalman"):
-            mode = "standalone" if method == "gru_alone" else "kalman"
-            out.append(BeliefFilter(self.layout, self.world_model, mode=mode, **options))
+            if method == "gru_alone":
+                out.append(
+                    BeliefFilter(self.layout, self.world_model, mode="standalone", **options)
+                )
+            else:
+                out.append(BeliefFilter(self.layout, self.filter_models, **options))
         elif method != "stale":
             raise ValueError(f"unknown method {method!r}; choose from {METHODS}.")
         return out
@@ -480,6 +529,7 @@ def run_experiment(
             on_result=finished,
             initial=len(jobs) - len(todo),
         )
+        _write_model_choice(key, numeric, objects, out_dir)
     finally:
         _CONTEXTS.pop(key, None)  # the sequential backend's context: free its models
     for i, row in zip(todo, computed, strict=True):
@@ -494,6 +544,21 @@ def run_experiment(
             )
     _write_outputs(config, rows, out_dir, elapsed)
     return rows
+
+
+def _write_model_choice(key: str, config: dict, objects, out_dir) -> None:
+    """``model_choice.json``: the per-block models of ``gru_kalman`` (``filter.block_models:
+    best_per_block``) and the open-loop errors they were chosen on. The context of the sequential
+    backend is this process's; for the other backends it is built here once more (a calibration
+    roll-out)."""
+    if config["filter"]["block_models"] != "best_per_block" or not any(
+        parse_method(m).base == "gru_kalman" for m in config["methods"]
+    ):
+        return
+    models = _context(key, config, objects).filter_models
+    report = {str(g): m.report for g, m in models.items()}
+    with open(os.path.join(out_dir, "model_choice.json"), "w") as f:
+        json.dump(report, f, indent=1)
 
 
 def _label(obj) -> str:

@@ -14,7 +14,7 @@ from torchrl_delay.filtering.models import TransitionModel, known_inputs_of
 from torchrl_delay.filtering.streams import StreamLayout
 from torchrl_delay.layouts.base import GroupLayout
 
-__all__ = ["one_step_error"]
+__all__ = ["one_step_error", "open_loop_error"]
 
 
 @torch.no_grad()
@@ -46,9 +46,101 @@ def one_step_error(
         >>> one_step_error(ZeroOrderHold(), g, obs, torch.zeros(1, 5, dtype=torch.bool))
         tensor([[1., 1.]])
     """
+    streams = StreamLayout(layout, joint=bool(getattr(model, "joint", False)))
+    x, context, live = _prepared(model, layout, streams, observations, done, actions)
+    t, s = x.shape[:2]
+    blocks = torch.arange(streams.k).repeat(s // streams.k)
+    h = model.init_hidden(x[0])
+    sq = torch.zeros(streams.k, streams.d)
+    count = torch.zeros(streams.k, 1)
+    for i in range(t - 1):
+        pred, h = model.step(x[i], h, blocks, None if context is None else context(i))
+        err = ((pred - x[i + 1]) ** 2) * live[i].unsqueeze(-1)
+        sq += err.view(-1, streams.k, streams.d).sum(0)
+        count += live[i].view(-1, streams.k).sum(0).unsqueeze(-1)
+        restart = ~live[i]  # the next step starts a new episode
+        if bool(restart.any()):
+            h = torch.where(restart.unsqueeze(-1), model.init_hidden(x[i + 1]), h)
+    return sq / count.clamp_min(1)
+
+
+@torch.no_grad()
+def open_loop_error(
+    model: TransitionModel,
+    layout: GroupLayout,
+    observations: torch.Tensor,
+    done: torch.Tensor,
+    horizon: int,
+    actions: torch.Tensor | None = None,
+    streams: StreamLayout | None = None,
+) -> torch.Tensor:
+    """Mean open-loop prediction error per layout block ``[n_blocks]`` of ``model`` on delay-free
+    data: from every step ``t`` of an episode (the model's recurrent state teacher-forced up to
+    ``t``), rolled ``1..horizon`` steps on its own predictions, the squared error against the truth
+    divided by each feature's variance in the data, averaged over the block's features, the steps
+    and the starts whose roll stays inside their episode. Arguments as :func:`one_step_error`;
+    ``streams`` (default: the model's own) sets how blocks are grouped into streams.
+
+    Example:
+        >>> import torch
+        >>> from torchrl_delay.filtering import DampedKinematic, ZeroOrderHold
+        >>> from torchrl_delay.layouts import Block, GroupLayout, Segment
+        >>> g = GroupLayout("agents", 1, 1, (Block("b", (Segment(0, 1),)),))
+        >>> obs = torch.arange(8.0).view(1, 8, 1, 1)  # moves by 1 per step
+        >>> done = torch.zeros(1, 8, dtype=torch.bool)
+        >>> [round(float(open_loop_error(m, g, obs, done, 3)), 3)
+        ...  for m in (ZeroOrderHold(), DampedKinematic(1.0))]
+        [0.704, 0.13]
+    """
+    if streams is None:
+        streams = StreamLayout(layout, joint=bool(getattr(model, "joint", False)))
+    x, context, live = _prepared(model, layout, streams, observations, done, actions)
+    t, s, d = x.shape
+    blocks = torch.arange(streams.k).repeat(s // streams.k)
+    hidden = _teacher_forced(model, x, blocks, context, live)
+    starts = t - 1
+    xs, hs = x[:starts].reshape(-1, d), torch.stack(hidden[:starts]).reshape(starts * s, -1)
+    rows = torch.arange(starts).repeat_interleave(s)  # the start of each rolled row
+    ok = torch.ones(starts * s, dtype=torch.bool)
+    var = x.reshape(-1, d)[live.reshape(-1)].var(0).clamp_min(1e-12) if live.any() else None
+    sq, count = torch.zeros(s, d), torch.zeros(s, 1)
+    column = torch.arange(starts * s) % s  # the stream of each rolled row
+    contexts = None if context is None else torch.stack([context(i) for i in range(t - 1)])
+    for j in range(1, horizon + 1):
+        step = (rows + j - 1).clamp_max(t - 2)  # the step each row takes now
+        ok = ok & (rows + j <= t - 1) & live.reshape(-1)[step * s + column]
+        if not bool(ok.any()):
+            break
+        ctx = None if contexts is None else contexts[step, column]
+        xs, hs = model.step(xs, hs, blocks.repeat(starts), ctx)
+        target = x[(rows + j).clamp_max(t - 1), column]
+        err = (xs - target) ** 2 / var * ok.unsqueeze(-1)
+        sq += err.view(starts, s, d).sum(0)
+        count += ok.view(starts, s).sum(0).unsqueeze(-1)
+    per_block = sq.view(-1, streams.k, d).sum(0) / count.view(-1, streams.k, 1).sum(0).clamp_min(1)
+    per_feature = streams.to_comm(per_block.view(1, streams.k, d))
+    out = torch.zeros(layout.n_blocks).index_add_(0, layout.comm_block, per_feature.view(-1))
+    return out / torch.tensor(layout.block_sizes, dtype=torch.float32)
+
+
+def _teacher_forced(model, x, blocks, context, live) -> list[torch.Tensor]:
+    """The model's recurrent state before each step ``i`` of ``x`` ``[T, S, D]``, fed the true
+    states (restarted at episode starts)."""
+    hidden = [model.init_hidden(x[0])]
+    for i in range(x.shape[0] - 1):
+        _, h = model.step(x[i], hidden[-1], blocks, None if context is None else context(i))
+        restart = ~live[i]
+        if bool(restart.any()):
+            h = torch.where(restart.unsqueeze(-1), model.init_hidden(x[i + 1]), h)
+        hidden.append(h)
+    return hidden
+
+
+def _prepared(model, layout, streams, observations, done, actions):
+    """Delay-free data as streams ``x`` ``[T, S, D]`` (absolute, circular features unwrapped along
+    time), the model's known inputs per step and ``live`` ``[T, S]`` (a transition ``t -> t+1``)."""
     if layout.n_agents is None:
         observations = observations.unsqueeze(-2)
-    streams = StreamLayout(layout, joint=bool(getattr(model, "joint", False)))
     b, t, a = observations.shape[:3]
     comm = layout.to_absolute(observations.float())  # [B, T, A, C]
     if streams.circular:  # unwrap circular features along time, as the filter's state is unwrapped
@@ -58,19 +150,7 @@ def one_step_error(
     x = x.permute(1, 0, 2, 3, 4).reshape(t, b * a * streams.k, streams.d)
     context = _known_inputs(model, layout, streams, observations, actions)
     live = (~done.bool()).permute(1, 0).repeat_interleave(a * streams.k, dim=1)  # [T, S]
-    blocks = torch.arange(streams.k).repeat(b * a)
-    h = model.init_hidden(x[0])
-    sq = torch.zeros(streams.k, streams.d)
-    count = torch.zeros(streams.k, 1)
-    for i in range(t - 1):
-        pred, h = model.step(x[i], h, blocks, None if context is None else context(i))
-        err = ((pred - x[i + 1]) ** 2) * live[i].unsqueeze(-1)
-        sq += err.view(b * a, streams.k, streams.d).sum(0)
-        count += live[i].view(b * a, streams.k).sum(0).unsqueeze(-1)
-        restart = ~live[i]  # the next step starts a new episode
-        if bool(restart.any()):
-            h = torch.where(restart.unsqueeze(-1), model.init_hidden(x[i + 1]), h)
-    return sq / count.clamp_min(1)
+    return x, context, live
 
 
 def _known_inputs(model, layout: GroupLayout, streams: StreamLayout, observations, actions):
