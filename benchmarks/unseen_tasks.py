@@ -1,0 +1,435 @@
+"""The default filter on two VMAS tasks it was never tuned on: is ``gru_kalman`` no worse than the
+best of ``kinematic`` and ``gru_alone``, and does ``best_per_block`` help over ``world_model``?
+
+The two tasks are not among the shipped ones (:data:`torchrl_delay.envs.TASKS`):
+
+* ``wind_flocking`` exactly as in ``examples/own_vmas.py`` (its env factory, layout and MAPPO
+  training, at the example's full sizes): two agents that hold a distance from each other against
+  a wind, each hearing its teammate's position and velocity;
+* ``transport`` with VMAS's own defaults (4 agents, one package of mass 50) and VMAS's own
+  heuristic (:class:`~torchrl_delay.policies.VmasHeuristicPolicy`): the agents push a package to
+  a goal, and the package's state (its position relative to the goal, relative to the receiver,
+  its velocity and its on-goal flag) reaches every agent from one remote sensor
+  (``entity:package``). *Decision*: this scenario, because its policy acts on the package block
+  alone (the heuristic aims at a point behind the package), the heuristic costs no training, and
+  the shared object moves only as the agents push it: a transition that a GRU may learn or miss,
+  unlike a static landmark (``dispersion``) or a target behind a lidar (``flocking``,
+  ``discovery``), whose readings are no block another agent could send.
+
+For each task the policy is trained (or built), world-model data come from its delay-free
+roll-outs (``collect_streams``) and a GRU world model is trained with the example's settings; then
+the experiment runner evaluates ``undelayed, stale, kinematic, gru_alone, gru_kalman`` at fixed
+delays 2, 4, 6, 8 on seeds 0-3 with 32 episodes, twice: ``filter.block_models`` =
+``best_per_block`` (the default) and ``world_model``. The report gives the mean returns, the
+recovery ratio ρ = (R − R_stale) / (R_undelayed − R_stale) (``nan`` where the delay costs nothing
+measurable, the runner's rule), the paired difference over seeds of the default ``gru_kalman``
+minus the better of ``kinematic`` and ``gru_alone`` (mean ± two standard errors), the per-block
+model choice and the world model's validation error per block.
+
+Training uses seeds disjoint from the evaluation seeds (0-3) and from the runner's calibration
+seed (10000): :data:`TRAIN_SEEDS`. Policies, world models and the runner's outputs are written
+under ``--work-dir``; a re-run loads them and the runner reuses its finished jobs.
+
+Run from the repository root (about 15 minutes on 2 CPU cores)::
+
+    python benchmarks/unseen_tasks.py --out results/benchmarks/unseen_tasks.md
+
+Example (a smoke run of every step at tiny sizes, well under a minute)::
+
+    python benchmarks/unseen_tasks.py --tiny --work-dir outputs/benchmarks/unseen_tasks_tiny
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs import EnvBase, StepCounter, TransformedEnv, VmasEnv
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # the example is imported as the package ``examples``
+    sys.path.insert(0, str(ROOT))
+
+from torchrl_delay.experiments import run_experiment  # noqa: E402
+from torchrl_delay.experiments.runner import gap_noise, recovery  # noqa: E402
+from torchrl_delay.layouts import Block, GroupLayout, ObservationLayout, Segment  # noqa: E402
+from torchrl_delay.policies import VmasHeuristicPolicy  # noqa: E402
+from torchrl_delay.world_model import (  # noqa: E402
+    WorldModelTrainConfig,
+    collect_streams,
+    load_world_model,
+    save_world_model,
+    train_world_model,
+)
+
+own_vmas = importlib.import_module("examples.own_vmas")
+
+METHODS = ["undelayed", "stale", "kinematic", "gru_alone", "gru_kalman"]
+DELAYS = (2, 4, 6, 8)
+SEEDS = [0, 1, 2, 3]
+EPISODES = 32
+MAX_STEPS = 100
+#: The two runs of the runner per task: ``filter.block_models``.
+VARIANTS = ("best_per_block", "world_model")
+#: Seeds of everything trained, disjoint from the evaluation seeds and the calibration seed.
+TRAIN_SEEDS = {"policy": 100, "world_model_data": 200, "world_model_training": 300}
+#: ``transport``'s scenario options: VMAS's defaults, written out.
+TRANSPORT = {"n_agents": 4, "n_packages": 1, "package_mass": 50}
+
+
+def make_transport_env(num_envs: int, seed: int | None, max_steps: int | None) -> EnvBase:
+    """The delay-free env: VMAS ``transport`` (obs 11 per agent), episodes truncated by a
+    ``StepCounter`` (an episode also ends when the package is on the goal)."""
+    env = VmasEnv(
+        "transport",
+        num_envs=num_envs,
+        seed=seed,
+        continuous_actions=True,
+        max_steps=None,  # VMAS flags its own limit as terminated; StepCounter truncates instead
+        **TRANSPORT,
+    )
+    return TransformedEnv(env, StepCounter(max_steps)) if max_steps else env
+
+
+def make_transport_layout() -> ObservationLayout:
+    """``[0:2]`` own pos, ``[2:4]`` own vel (local) | ``[4:6]`` package − goal, ``[6:8]`` package −
+    own pos, ``[8:10]`` package vel, ``[10]`` package on goal: one block from the package's sensor,
+    heard by every agent; its position relative to the receiver is anchored to the own position,
+    the others are absolute (the goal does not move)."""
+    package = Block(
+        "package",
+        (Segment(4, 2), Segment(6, 2, anchor=0), Segment(8, 2), Segment(10, 1)),
+        source="entity:package",
+    )
+    group = GroupLayout(
+        "agents",
+        obs_dim=11,
+        n_agents=TRANSPORT["n_agents"],
+        local=(("pos", 0, 2), ("vel", 2, 2)),
+        blocks=(package,),
+    )
+    return ObservationLayout("own/transport", (group,))
+
+
+def transport_policy(tiny: bool, seed: int) -> TensorDictModuleBase:
+    """VMAS's ``transport`` heuristic (nothing trained: ``tiny`` and ``seed`` are unused)."""
+    del tiny, seed
+    return VmasHeuristicPolicy("transport")
+
+
+def wind_flocking_policy(tiny: bool, seed: int) -> TensorDictModuleBase:
+    """The example's MAPPO actor, trained with the example's frames."""
+    frames = (2 if tiny else 60) * 64 * own_vmas.MAX_STEPS
+    return own_vmas.train_policy(frames=frames, seed=seed)
+
+
+@dataclass(frozen=True)
+class Task:
+    """One benchmark task: its env factory, layout and policy builder."""
+
+    name: str
+    make_env: Callable[..., EnvBase]
+    make_layout: Callable[[], ObservationLayout]
+    build_policy: Callable[[bool, int], TensorDictModuleBase]
+    policy_note: str
+
+
+TASKS = (
+    Task(
+        "wind_flocking",
+        own_vmas.make_env,
+        own_vmas.make_layout,
+        wind_flocking_policy,
+        "MAPPO (examples/own_vmas.py's recipe, 60 x 64 x 100 frames)",
+    ),
+    Task(
+        "transport",
+        make_transport_env,
+        make_transport_layout,
+        transport_policy,
+        "VMAS's transport heuristic",
+    ),
+)
+
+
+def _timed(timings: dict, name: str, fn: Callable):
+    start = time.perf_counter()
+    out = fn()
+    timings[name] = time.perf_counter() - start
+    return out
+
+
+def prepare(task: Task, work: Path, tiny: bool) -> tuple[TensorDictModuleBase, object, dict]:
+    """The task's policy and world model (loaded from ``work`` when there) and the world model's
+    training record (validation errors, seconds of each step when it ran)."""
+    work.mkdir(parents=True, exist_ok=True)
+    layout = task.make_layout()
+    record_path = work / "world_model.json"
+    record = json.loads(record_path.read_text()) if record_path.exists() else {"seconds": {}}
+    policy_path = work / "policy.pt"
+    if policy_path.exists():
+        policy = torch.load(policy_path, weights_only=False)
+    else:
+        policy = _timed(
+            record["seconds"],
+            "policy",
+            lambda: task.build_policy(tiny, TRAIN_SEEDS["policy"]),
+        )
+        torch.save(policy, policy_path)
+    model_path = work / "world_model.pt"
+    if model_path.exists() and "history" in record:
+        return policy, load_world_model(model_path, layout), record
+    buffer = _timed(
+        record["seconds"],
+        "world_model_data",
+        lambda: collect_streams(
+            task.make_env,
+            policy,
+            layout=layout,
+            num_envs=32,
+            frames=32 * MAX_STEPS * (1 if tiny else 8),
+            seed=TRAIN_SEEDS["world_model_data"],
+            max_steps=MAX_STEPS,
+        ),
+    )
+    train = WorldModelTrainConfig(
+        hidden_size=32, epochs=2 if tiny else 15, seed=TRAIN_SEEDS["world_model_training"]
+    )
+    model, history = _timed(
+        record["seconds"],
+        "world_model_training",
+        lambda: train_world_model(buffer, layout, train, progress=False),
+    )
+    save_world_model(model, model_path, layout)
+    record["history"] = {
+        k: history[k]
+        for k in (
+            "best_epoch",
+            "epochs_run",
+            "best_val_nmse",
+            "val_nmse_components",
+            "val_open_loop_rmse_blocks",
+        )
+    }
+    record_path.write_text(json.dumps(record, indent=1))
+    return policy, model, record
+
+
+def evaluate(task: Task, work: Path, tiny: bool, policy, model) -> dict:
+    """Per variant: (method, setting) → {seed: mean return}, and the runner's seconds."""
+    out = {}
+    for variant in VARIANTS:
+        config = {
+            "task": None,
+            "run": f"unseen_{task.name}_{variant}",
+            "methods": METHODS,
+            "settings": [f"fixed:{d}" for d in (DELAYS[::2] if tiny else DELAYS)],
+            "seeds": SEEDS[:1] if tiny else SEEDS,
+            "episodes": 4 if tiny else EPISODES,
+            "max_steps": 20 if tiny else MAX_STEPS,
+            "filter": {"block_models": variant},
+            "out_dir": str(work / variant),
+            "progress": False,
+        }
+        start = time.perf_counter()
+        rows = run_experiment(
+            config, env=task.make_env, layout=task.make_layout(), policy=policy, world_model=model
+        )
+        table: dict[tuple[str, str], dict[int, float]] = {}
+        for row in rows:
+            table.setdefault((row["method"], row["setting"]), {})[int(row["seed"])] = float(
+                row["mean_return"]
+            )
+        out[variant] = {"table": table, "seconds": time.perf_counter() - start}
+        out[variant]["settings"] = config["settings"]
+    return out
+
+
+def _mean(values: dict[int, float]) -> float:
+    return statistics.fmean(values.values())
+
+
+def _paired(a: dict[int, float], b: dict[int, float]) -> tuple[float, float]:
+    """Mean and two standard errors of the per-seed differences ``a - b``."""
+    diffs = [a[s] - b[s] for s in sorted(a)]
+    se = statistics.stdev(diffs) / math.sqrt(len(diffs)) if len(diffs) > 1 else math.nan
+    return statistics.fmean(diffs), 2 * se
+
+
+def _verdict(diff: float, err: float) -> str:
+    if math.isnan(err) or abs(diff) <= err:
+        return "tie"
+    return "worse" if diff < 0 else "better"
+
+
+def report(task: Task, results: dict, record: dict, work: Path) -> tuple[list[str], list[str]]:
+    """The task's markdown section and its one-line findings (where the default loses)."""
+    default, wm = results["best_per_block"]["table"], results["world_model"]["table"]
+    undelayed = default[("undelayed", "none")]
+    layout = task.make_layout()
+    lines = [
+        f"### {task.name}",
+        "",
+        f"Policy: {task.policy_note}. Undelayed return: {_mean(undelayed):.3f} "
+        f"(per seed {', '.join(f'{undelayed[s]:.3f}' for s in sorted(undelayed))}).",
+        "",
+        "Mean returns over the seeds (`gru_kalman` = `best_per_block`, the default; `gru_kalman "
+        "(wm)` = `world_model`):",
+        "",
+        "| delay | stale | kinematic | gru_alone | gru_kalman | gru_kalman (wm) | ρ kinematic | "
+        "ρ gru_alone | ρ gru_kalman | ρ gru_kalman (wm) | gru_kalman − best of kinematic, "
+        "gru_alone | gru_kalman (wm) − best | gru_kalman − gru_kalman (wm) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    findings = []
+    for setting in results["best_per_block"]["settings"]:
+        stale = default[("stale", setting)]
+        noise = gap_noise(undelayed, stale)
+        per = {
+            "kinematic": default[("kinematic", setting)],
+            "gru_alone": default[("gru_alone", setting)],
+            "gru_kalman": default[("gru_kalman", setting)],
+            "gru_kalman (wm)": wm[("gru_kalman", setting)],
+        }
+        rho = {k: recovery(_mean(v), _mean(stale), _mean(undelayed), noise) for k, v in per.items()}
+        best_name = max(("kinematic", "gru_alone"), key=lambda k: _mean(per[k]))
+        d, e = _paired(per["gru_kalman"], per[best_name])
+        d_wm, e_wm = _paired(per["gru_kalman (wm)"], per[best_name])
+        d_bw, e_bw = _paired(per["gru_kalman"], per["gru_kalman (wm)"])
+        lines.append(
+            f"| {setting} | {_mean(stale):.3f} | "
+            + " | ".join(f"{_mean(v):.3f}" for v in per.values())
+            + " | "
+            + " | ".join(f"{r:.2f}" for r in rho.values())
+            + f" | {d:+.3f} ± {e:.3f} (vs {best_name}) | {d_wm:+.3f} ± {e_wm:.3f} | "
+            f"{d_bw:+.3f} ± {e_bw:.3f} |"
+        )
+        verdict = _verdict(d, e)
+        findings.append(
+            f"{task.name} {setting}: default gru_kalman vs {best_name} {d:+.3f} ± {e:.3f} "
+            f"({verdict}); best_per_block vs world_model {d_bw:+.3f} ± {e_bw:.3f} "
+            f"({_verdict(d_bw, e_bw)})"
+        )
+    same = all(default[k] == wm[k] for k in default if k[0] in ("undelayed", "stale", "kinematic"))
+    lines += [
+        "",
+        "ρ is `nan` where the delay's cost R_undelayed − R_stale is within two standard errors of "
+        "its per-seed mean (the runner's rule). The differences are paired over the seeds: mean ± "
+        "two standard errors of the per-seed differences; 'best' is the better of `kinematic` and "
+        "`gru_alone` by mean return at that delay."
+        + ("" if same else " (The two runs' undelayed, stale and kinematic returns differ.)"),
+        "",
+    ]
+    choice_path = work / "best_per_block" / "model_choice.json"
+    if choice_path.exists():
+        choice = json.loads(choice_path.read_text())
+        lines += [
+            "Per-block model of `gru_kalman` (`model_choice.json`: open-loop error over 1 to "
+            "12 steps on the runner's delay-free calibration roll-out, each feature's squared "
+            "error divided by its variance):",
+            "",
+            "| group | block | chosen | world_model | kinematic | hold |",
+            "|---|---|---|---|---|---|",
+        ]
+        for group, rep in choice.items():
+            for block, errors in rep["open_loop_error"].items():
+                lines.append(
+                    f"| {group} | {block} | {rep['choice'][block]} | "
+                    + " | ".join(f"{errors[n]:.4f}" for n in ("world_model", "kinematic", "hold"))
+                    + " |"
+                )
+        lines.append("")
+    history = record["history"]
+    g = layout.groups[0]
+    components = history["val_nmse_components"]
+    lines += [
+        f"World model (GRU, hidden 32, 15 epochs at most; kept epoch {history['best_epoch']} of "
+        f"{history['epochs_run']}), validation error per block on its held-out episodes:",
+        "",
+        "| block | one-step nMSE (mean over features) | open-loop RMSE at 12 steps |",
+        "|---|---|---|",
+    ]
+    for k, block in enumerate(g.blocks):
+        row = components[k] if len(components) == g.n_blocks else components
+        values = [v for v in row[: g.block_sizes[k]] if not math.isnan(v)]
+        lines.append(
+            f"| {block.name} | {statistics.fmean(values):.4f} | "
+            f"{history['val_open_loop_rmse_blocks'][block.name]:.4f} |"
+        )
+    seconds = dict(record["seconds"])
+    for variant in VARIANTS:
+        seconds[f"runner ({variant})"] = results[variant]["seconds"]
+    lines += [
+        "",
+        "Seconds: " + ", ".join(f"{k.replace('_', ' ')} {v:.0f}" for k, v in seconds.items()) + ".",
+        "",
+    ]
+    return lines, findings
+
+
+def main(argv: list[str] | None = None) -> list[str]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tiny", action="store_true", help="tiny sizes (a smoke run)")
+    parser.add_argument("--tasks", nargs="+", default=[t.name for t in TASKS])
+    parser.add_argument("--work-dir", default="outputs/benchmarks/unseen_tasks")
+    parser.add_argument("--out", default=None, help="markdown file of the report")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    start = time.perf_counter()
+    sections, findings = [], []
+    for task in TASKS:
+        if task.name not in args.tasks:
+            continue
+        work = Path(args.work_dir) / task.name
+        policy, model, record = prepare(task, work, args.tiny)
+        results = evaluate(task, work, args.tiny, policy, model)
+        lines, found = report(task, results, record, work)
+        print("\n".join(lines), flush=True)
+        sections += lines
+        findings += found
+    elapsed = time.perf_counter() - start
+    command = "python benchmarks/unseen_tasks.py" + (" " + " ".join(argv) if argv else "")
+    if argv is None:
+        command = "python " + " ".join(sys.argv)
+    header = [
+        "# The default filter on two tasks it was never tuned on",
+        "",
+        f"`{command}`: {elapsed:.0f} s of wall time on one torch thread (the steps loaded from "
+        "the work directory count the seconds they took when they ran; see each task's "
+        "'Seconds').",
+        "",
+        ("Tiny sizes (a smoke run, not a measurement). " if args.tiny else "")
+        + f"Evaluation: methods {', '.join(METHODS)}; fixed delays "
+        f"{', '.join(str(d) for d in DELAYS)}; seeds {SEEDS}; {EPISODES} episodes of "
+        f"{MAX_STEPS} steps per (method, delay, seed); the runner's calibration seed 10000; "
+        "`filter.block_models` = `best_per_block` (the default) and `world_model`, the other "
+        "filter options at their defaults (`measurement_noise: channel`). Training seeds: "
+        + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in TRAIN_SEEDS.items())
+        + ". World-model data: 32 envs x 8 batches of 100 steps of the policy's delay-free "
+        "roll-outs.",
+        "",
+        "Paired verdicts (a difference inside its ± counts as a tie):",
+        "",
+        *[f"* {f}" for f in findings],
+        "",
+    ]
+    text = "\n".join(header + sections)
+    print("\n".join(header), flush=True)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+    return findings
+
+
+if __name__ == "__main__":
+    main()
