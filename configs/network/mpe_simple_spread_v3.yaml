@@ -19,3 +19,8 @@ episodes: 64
 max_steps: 25
 gamma_kinematic: 0.5
 out_dir: results/network/mpe_simple_spread_v3
+# the filter this config's shipped results were measured with: R = 0.4 Q (the rule of the authors'
+# reference code) and the world model for every block of gru_kalman. Remove it for the defaults: R
+# from the channel's observation noise, and per block the best of the world model, the damped
+# kinematic and the hold (torchrl_delay.filtering.noise, torchrl_delay.filtering.selection).
+filter: {measurement_ratio: 0.4, block_models: world_model}

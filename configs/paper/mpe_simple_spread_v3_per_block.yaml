@@ -8,3 +8,8 @@ seeds: [0, 1, 2, 3, 4, 5, 6, 7]
 episodes: 50
 max_steps: 25
 gamma_kinematic: 0.5
+# the filter this config's shipped results were measured with: R = 0.4 Q (the rule of the authors'
+# reference code) and the world model for every block of gru_kalman. Remove it for the defaults: R
+# from the channel's observation noise, and per block the best of the world model, the damped
+# kinematic and the hold (torchrl_delay.filtering.noise, torchrl_delay.filtering.selection).
+filter: {measurement_ratio: 0.4, block_models: world_model}
