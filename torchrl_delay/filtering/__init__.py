@@ -11,7 +11,7 @@ import importlib.util
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from torchrl_delay.filtering.calibration import one_step_error
+    from torchrl_delay.filtering.calibration import one_step_error, open_loop_error
     from torchrl_delay.filtering.models import (
         DampedKinematic,
         DiagonalLinear,
@@ -19,6 +19,8 @@ if TYPE_CHECKING:
         TransitionModel,
         ZeroOrderHold,
     )
+    from torchrl_delay.filtering.selection import PerBlockChoice, choose_per_block
+    from torchrl_delay.filtering.streams import StreamLayout
     from torchrl_delay.filtering.transform import BeliefFilter
 
 __all__ = [
@@ -26,14 +28,22 @@ __all__ = [
     "DampedKinematic",
     "DiagonalLinear",
     "DtypeCast",
+    "PerBlockChoice",
+    "StreamLayout",
     "TransitionModel",
     "ZeroOrderHold",
+    "choose_per_block",
     "one_step_error",
+    "open_loop_error",
 ]
 
 #: public name -> (module, attribute), imported on first use (see the package root)
 _LAZY = {
     "one_step_error": ("torchrl_delay.filtering.calibration", "one_step_error"),
+    "open_loop_error": ("torchrl_delay.filtering.calibration", "open_loop_error"),
+    "PerBlockChoice": ("torchrl_delay.filtering.selection", "PerBlockChoice"),
+    "choose_per_block": ("torchrl_delay.filtering.selection", "choose_per_block"),
+    "StreamLayout": ("torchrl_delay.filtering.streams", "StreamLayout"),
     "DampedKinematic": ("torchrl_delay.filtering.models", "DampedKinematic"),
     "DiagonalLinear": ("torchrl_delay.filtering.models", "DiagonalLinear"),
     "DtypeCast": ("torchrl_delay.filtering.models", "DtypeCast"),
