@@ -30,7 +30,7 @@ Training uses seeds disjoint from the evaluation seeds (0-3) and from the runner
 seed (10000): :data:`TRAIN_SEEDS`. Policies, world models and the runner's outputs are written
 under ``--work-dir``; a re-run loads them and the runner reuses its finished jobs.
 
-Run from the repository root (about 15 minutes on 2 CPU cores)::
+Run from the repository root (about 5 minutes on one torch thread)::
 
     python benchmarks/unseen_tasks.py --out results/benchmarks/unseen_tasks.md
 
@@ -55,13 +55,19 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase, StepCounter, TransformedEnv, VmasEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # the example is imported as the package ``examples``
     sys.path.insert(0, str(ROOT))
 
+from torchrl_delay.channel import DelayChannel  # noqa: E402
 from torchrl_delay.experiments import run_experiment  # noqa: E402
 from torchrl_delay.experiments.runner import gap_noise, recovery  # noqa: E402
+from torchrl_delay.filtering import DampedKinematic, ZeroOrderHold  # noqa: E402
+from torchrl_delay.filtering.calibration import _prepared, _teacher_forced  # noqa: E402
+from torchrl_delay.filtering.selection import rollout_data  # noqa: E402
+from torchrl_delay.filtering.streams import StreamLayout  # noqa: E402
 from torchrl_delay.layouts import Block, GroupLayout, ObservationLayout, Segment  # noqa: E402
 from torchrl_delay.policies import VmasHeuristicPolicy  # noqa: E402
 from torchrl_delay.world_model import (  # noqa: E402
@@ -79,6 +85,8 @@ DELAYS = (2, 4, 6, 8)
 SEEDS = [0, 1, 2, 3]
 EPISODES = 32
 MAX_STEPS = 100
+#: The runner's defaults that the per-feature diagnosis repeats.
+CALIBRATION_SEED, GAMMA_KINEMATIC, SELECTION_HORIZON = 10_000, 0.5, 12
 #: The two runs of the runner per task: ``filter.block_models``.
 VARIANTS = ("best_per_block", "world_model")
 #: Seeds of everything trained, disjoint from the evaluation seeds and the calibration seed.
@@ -255,6 +263,56 @@ def evaluate(task: Task, work: Path, tiny: bool, policy, model) -> dict:
     return out
 
 
+@torch.no_grad()
+def open_loop_by_feature(
+    task: Task, policy, model, episodes: int, max_steps: int
+) -> dict[str, list[float]]:
+    """The per-block choice's open-loop error split by feature: on the runner's calibration
+    roll-out (same env, seed and policy), each candidate rolled 1 to 12 steps from every true
+    state, the squared error divided by the feature's variance over the non-terminal states
+    (floored at 1e-12), as :func:`~torchrl_delay.filtering.calibration.open_loop_error` computes
+    it before averaging over a block's features; ``"variance"`` holds that variance."""
+    layout = task.make_layout()
+    g = layout.groups[0]
+    env = TransformedEnv(
+        task.make_env(num_envs=episodes, seed=CALIBRATION_SEED, max_steps=max_steps),
+        DelayChannel(layout, emit_packets=False),
+    )
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = env.rollout(max_steps, policy, break_when_any_done=False)
+    obs, done, _ = rollout_data(td, g)
+    candidates = {
+        "world_model": model,
+        "kinematic": DampedKinematic(GAMMA_KINEMATIC),
+        "hold": ZeroOrderHold(),
+    }
+    out = {}
+    for name, candidate in candidates.items():
+        streams = StreamLayout(g, joint=False)
+        x, context, live = _prepared(candidate, g, streams, obs, done, None)
+        t, s, d = x.shape
+        blocks = torch.arange(streams.k).repeat(s // streams.k)
+        hidden = _teacher_forced(candidate, x, blocks, context, live)
+        xs, hs = x[:-1].reshape(-1, d), torch.stack(hidden[:-1]).reshape((t - 1) * s, -1)
+        rows, column = torch.arange(t - 1).repeat_interleave(s), torch.arange((t - 1) * s) % s
+        var = x.reshape(-1, d)[live.reshape(-1)].var(0).clamp_min(1e-12)
+        ok = torch.ones((t - 1) * s, dtype=torch.bool)
+        sq, count = torch.zeros(s, d), torch.zeros(s, 1)
+        for j in range(1, SELECTION_HORIZON + 1):
+            step = (rows + j - 1).clamp_max(t - 2)
+            ok = ok & (rows + j <= t - 1) & live.reshape(-1)[step * s + column]
+            xs, hs = candidate.step(xs, hs, blocks.repeat(t - 1), None)
+            target = x[(rows + j).clamp_max(t - 1), column]
+            sq += ((xs - target) ** 2 / var * ok.unsqueeze(-1)).view(t - 1, s, d).sum(0)
+            count += ok.view(t - 1, s).sum(0).unsqueeze(-1)
+        per_block = sq.view(-1, streams.k, d).sum(0) / count.view(-1, streams.k, 1).sum(0)
+        out[name] = streams.to_comm(per_block.view(1, streams.k, d))[0].tolist()
+        out["variance"] = streams.to_comm(var.expand(streams.k, d).reshape(1, streams.k, d))[
+            0
+        ].tolist()
+    return out
+
+
 def _mean(values: dict[int, float]) -> float:
     return statistics.fmean(values.values())
 
@@ -272,7 +330,48 @@ def _verdict(diff: float, err: float) -> str:
     return "worse" if diff < 0 else "better"
 
 
-def report(task: Task, results: dict, record: dict, work: Path) -> tuple[list[str], list[str]]:
+def _feature_table(g: GroupLayout, by_feature: dict, components: list) -> list[str]:
+    """Markdown: the per-feature open-loop errors of the candidates, the variance they are divided
+    by and the world model's one-step validation nMSE, one column per communicated feature."""
+    position = [0] * g.n_blocks
+    labels, nmse = [], []
+    for block, index in zip(g.comm_block.tolist(), g.comm_index.tolist(), strict=True):
+        labels.append(f"{g.blocks[block].name} obs[{index}]")
+        row = components[block] if len(components) == g.n_blocks else components
+        nmse.append(row[position[block]])
+        position[block] += 1
+    lines = [
+        "The same open-loop errors per feature (the block's error is their mean; each feature "
+        "in the absolute frame the filter works in, a relative one plus the receiver's own "
+        "feature it is anchored to), the variance "
+        "over the calibration roll-out's non-terminal states each is divided by, and the world "
+        "model's one-step validation nMSE per feature:",
+        "",
+        "| | " + " | ".join(labels) + " |",
+        "|---" * (len(labels) + 1) + "|",
+    ]
+    for name in ("world_model", "kinematic", "hold", "variance"):
+        lines.append(f"| {name} | " + " | ".join(f"{v:.3g}" for v in by_feature[name]) + " |")
+    lines += ["| world model one-step nMSE | " + " | ".join(f"{v:.3g}" for v in nmse) + " |", ""]
+    for name in ("world_model", "kinematic", "hold"):
+        values = by_feature[name]
+        top = max(range(len(values)), key=values.__getitem__)
+        share = values[top] / sum(values) if sum(values) > 0 else math.nan
+        floored = by_feature["variance"][top] <= 1e-12
+        lines.append(
+            f"* {name}: the largest term is {labels[top]} ({share:.1%} of the sum over features)"
+            + (
+                ", a feature constant on the non-terminal states: its variance is the 1e-12 floor."
+                if floored
+                else "."
+            )
+        )
+    return [*lines, ""]
+
+
+def report(
+    task: Task, results: dict, record: dict, work: Path, by_feature: dict
+) -> tuple[list[str], list[str]]:
     """The task's markdown section and its one-line findings (where the default loses)."""
     default, wm = results["best_per_block"]["table"], results["world_model"]["table"]
     undelayed = default[("undelayed", "none")]
@@ -352,6 +451,7 @@ def report(task: Task, results: dict, record: dict, work: Path) -> tuple[list[st
     history = record["history"]
     g = layout.groups[0]
     components = history["val_nmse_components"]
+    lines += _feature_table(g, by_feature, components)
     lines += [
         f"World model (GRU, hidden 32, 15 epochs at most; kept epoch {history['best_epoch']} of "
         f"{history['epochs_run']}), validation error per block on its held-out episodes:",
@@ -393,7 +493,9 @@ def main(argv: list[str] | None = None) -> list[str]:
         work = Path(args.work_dir) / task.name
         policy, model, record = prepare(task, work, args.tiny)
         results = evaluate(task, work, args.tiny, policy, model)
-        lines, found = report(task, results, record, work)
+        sizes = (4, 20) if args.tiny else (EPISODES, MAX_STEPS)
+        by_feature = open_loop_by_feature(task, policy, model, *sizes)
+        lines, found = report(task, results, record, work, by_feature)
         print("\n".join(lines), flush=True)
         sections += lines
         findings += found
@@ -421,6 +523,11 @@ def main(argv: list[str] | None = None) -> list[str]:
         "Paired verdicts (a difference inside its ± counts as a tie):",
         "",
         *[f"* {f}" for f in findings],
+        "",
+        "The default `gru_kalman` loses to the better of `kinematic` and `gru_alone` beyond the "
+        "paired noise at: "
+        + (", ".join(f.split(": ")[0] for f in findings if "(worse);" in f) or "none")
+        + ".",
         "",
     ]
     text = "\n".join(header + sections)
