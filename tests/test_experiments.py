@@ -683,8 +683,11 @@ def test_the_filter_options_reach_every_filter_of_the_runner(tmp_path, monkeypat
     # the default chooses gru_kalman's model per block and reports it; world_model does not
     with open(tmp_path / "default" / "model_choice.json") as f:
         choice = json.load(f)["agents"]
-    assert set(choice["choice"]) == {b.name for b in get_layout("vmas/balance")["agents"].blocks}
-    assert set(choice["open_loop_error"]["package"]) == {"world_model", "kinematic", "hold"}
+    blocks = {b.name for b in get_layout("vmas/balance")["agents"].blocks}
+    assert set(choice["choice_by_horizon"]["4"]) == blocks  # fixed:4 asks for 1..4 steps
+    errors = choice["open_loop_error_by_step"]["package"]
+    assert set(errors) == {"world_model", "kinematic", "hold"}
+    assert len(errors["hold"]) == 12 and errors["hold"][3] > errors["hold"][0]
     assert not (tmp_path / "options" / "model_choice.json").exists()
     assert rows["default"]["stale"] == rows["options"]["stale"]
     assert rows["default"]["gru_kalman"] != rows["options"]["gru_kalman"]

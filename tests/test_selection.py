@@ -18,16 +18,14 @@ G = LAYOUT["agents"]  # blocks a (1 feature) and b (2 features, one relative to 
 
 
 def reference_open_loop(model, obs, done, horizon):
-    """Per layout block, the open-loop error computed stream by stream and start by start."""
+    """Per step and layout block, the open-loop error computed stream by stream and start by start
+    (the variance per block and feature over every state)."""
     streams = StreamLayout(G, joint=model.joint)
     B, T, A, _ = obs.shape
-    comm = G.to_absolute(obs)  # [B, T, A, C]
-    x = streams.to_streams(comm)  # [B, T, A, K, D]
-    flat = x.permute(1, 0, 2, 3, 4).reshape(T, -1, streams.d)
-    live = (~done).T.repeat_interleave(A * streams.k, 1)  # [T, B*A*K], as flat
-    var = flat.reshape(-1, streams.d)[live.reshape(-1)].var(0)
-    sq = torch.zeros(streams.k, streams.d)
-    n = torch.zeros(streams.k)
+    x = streams.to_streams(G.to_absolute(obs))  # [B, T, A, K, D]
+    var = x.permute(3, 4, 0, 1, 2).reshape(streams.k, streams.d, -1).var(-1)  # [K, D]
+    sq = torch.zeros(horizon, streams.k, streams.d)
+    n = torch.zeros(horizon, streams.k)
     local = obs[..., G.local_index]
     for b in range(B):
         for a in range(A):
@@ -50,10 +48,12 @@ def reference_open_loop(model, obs, done, horizon):
                         if t0 + j > T - 1 or done[b, t0 : t0 + j].any():
                             break
                         xs, h = model.step(xs, h, blk, ctx(t0 + j - 1))
-                        sq[k] += ((xs[0] - x[b, t0 + j, a, k]) ** 2) / var
-                        n[k] += 1
-    per_feature = streams.to_comm((sq / n.clamp_min(1).view(-1, 1)).view(1, streams.k, -1))[0]
-    out = torch.zeros(G.n_blocks).index_add_(0, G.comm_block, per_feature)
+                        sq[j - 1, k] += ((xs[0] - x[b, t0 + j, a, k]) ** 2) / var[k]
+                        n[j - 1, k] += 1
+    out = torch.zeros(horizon, G.n_blocks)
+    for j in range(horizon):
+        per_feature = streams.to_comm((sq[j] / n[j].clamp_min(1).view(-1, 1)).unsqueeze(0))[0]
+        out[j] = torch.zeros(G.n_blocks).index_add_(0, G.comm_block, per_feature)
     return out / torch.tensor(G.block_sizes, dtype=torch.float32)
 
 
@@ -116,3 +116,22 @@ def test_the_choices_process_noise_is_each_blocks_candidates():
     assert q[0, 0].item() == pytest.approx(0.7) and q[1].tolist() == pytest.approx([0.1, 0.1])
     with pytest.raises(ValueError, match="one candidate index"):
         PerBlockChoice(G, {"hold": ZeroOrderHold()}, [0, 1])
+
+
+def test_the_choice_follows_the_horizon_the_delay_asks_for():
+    """A model better for short predictions and worse for long ones is chosen for a short delay's
+    horizon only."""
+    from torchrl_delay.filtering.selection import choose_from_errors
+
+    models = {"world_model": ZeroOrderHold(), "kinematic": DampedKinematic(1.0)}
+    flat = torch.full((4, 2), 0.5)
+    steep = torch.tensor([0.1, 0.3, 0.9, 1.5]).view(4, 1).expand(4, 2)
+    errors = {"world_model": flat, "kinematic": steep}
+    assert choose_from_errors(G, models, errors, 2).choice == {"a": "kinematic", "b": "kinematic"}
+    assert choose_from_errors(G, models, errors, 4).choice == {
+        "a": "world_model",
+        "b": "world_model",
+    }
+    # within the tie margin the first candidate stays
+    close = {"world_model": flat, "kinematic": flat * 0.97}
+    assert set(choose_from_errors(G, models, close, 4).choice.values()) == {"world_model"}

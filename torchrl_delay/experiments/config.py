@@ -130,8 +130,9 @@ class FilterConfig:
         "best_per_block",
         help="the transition model of gru_kalman: best_per_block (per block, the world model, the "
         "damped kinematic or the hold, whichever has the lowest open-loop error on the "
-        "calibration roll-out; torchrl_delay.filtering.selection) or world_model (the world "
-        "model for every block); gru_alone always uses the world model",
+        "calibration roll-out over steps 1 to the setting's largest delay; "
+        "torchrl_delay.filtering.selection) or world_model (the world model for every block); "
+        "gru_alone always uses the world model",
     )
     selection_horizon: int = option(12, help="open-loop steps 1..H of best_per_block's error, >= 1")
 

@@ -95,7 +95,7 @@ from torchrl_delay.experiments.config import (
 from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_method, parse_setting
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, ZeroOrderHold, one_step_error
 from torchrl_delay.filtering.models import action_classes, known_inputs_of
-from torchrl_delay.filtering.selection import choose_per_block, rollout_data
+from torchrl_delay.filtering.selection import choose_from_errors, open_loop_errors, rollout_data
 from torchrl_delay.layouts import GroupLayout, ObservationLayout
 from torchrl_delay.policies import load_policy, policy_input_transforms
 from torchrl_delay.seeding import SeededTransformedEnv
@@ -149,7 +149,7 @@ class _Context:
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             td = env.rollout(config["max_steps"], self.policy, break_when_any_done=False)
         done = td["next", "done"].reshape(*td.shape, -1).any(-1)
-        self.filter_models = self._filter_models(td, env)
+        self._blocks, self._choices = self._measure_blocks(td, env), {}
         self.q_kinematic = {
             g.group: one_step_error(
                 self.kinematic, g, td.get(("next", *key_tuple(g.key("true_observation")))), done
@@ -163,22 +163,20 @@ class _Context:
             for g in self.layout.groups
         }
 
-    def _filter_models(self, td, env):
-        """The transition model of ``gru_kalman`` per group: the world model, or per block the best
-        of it, the damped kinematic and the hold on this calibration roll-out (``filter.block_models``);
-        :func:`run_experiment` writes the choice to ``<out_dir>/model_choice.json``."""
+    def _measure_blocks(self, td, env) -> dict | None:
+        """Per group, what ``gru_kalman``'s per-block choice needs (``filter.block_models:
+        best_per_block``): the candidates (the world model, the damped kinematic, the hold), their
+        process noise and their open-loop errors on this calibration roll-out, steps 1 to
+        ``filter.selection_horizon``; ``None`` for the world model on every block."""
         options = self.config["filter"]
         if self.world_model is None or options["block_models"] == "world_model":
-            return self.world_model
-        models = {}
+            return None
+        out = {}
         for g in self.layout.groups:
-            wm = (
-                self.world_model[g.group]
-                if isinstance(self.world_model, dict)
-                else self.world_model
-            )
-            classes = None
+            wm = self.world_model
+            wm = wm[g.group] if isinstance(wm, dict) else wm
             reads_actions = "action" in known_inputs_of(wm)
+            classes = None
             if reads_actions:
                 classes = action_classes(env.full_action_spec[g.key("action")])
             obs, done, actions = rollout_data(td, g, classes, reads_actions)
@@ -189,16 +187,31 @@ class _Context:
                 one_step_error(self.kinematic, g, obs, done),
                 one_step_error(hold, g, obs, done),
             ]
-            models[g.group] = choose_per_block(
-                g,
-                candidates,
-                obs,
-                done,
-                horizon=options["selection_horizon"],
-                actions=actions,
-                process_noise=noise,
+            errors = open_loop_errors(
+                g, candidates, obs, done, options["selection_horizon"], actions
             )
-        return models
+            out[g.group] = (candidates, noise, errors)
+        return out
+
+    def filter_models(self, setting: DelaySetting):
+        """``gru_kalman``'s transition model per group for ``setting``: the world model, or per
+        block the candidate with the lowest open-loop error over the predictions this setting asks
+        for (steps 1 to its largest delay, at most ``filter.selection_horizon``)."""
+        if self._blocks is None:
+            return self.world_model
+        horizon = min(max(1, setting.max_delay), self.config["filter"]["selection_horizon"])
+        if horizon not in self._choices:
+            self._choices[horizon] = {
+                group: choose_from_errors(
+                    next(g for g in self.layout.groups if g.group == group),
+                    candidates,
+                    errors,
+                    horizon,
+                    noise,
+                )
+                for group, (candidates, noise, errors) in self._blocks.items()
+            }
+        return self._choices[horizon]
 
     def transforms(self, method: str, setting: DelaySetting) -> list:
         """The method's transforms, then the inputs a delay-trained policy reads (history, ages)."""
@@ -241,7 +254,7 @@ class _Context:
                     BeliefFilter(self.layout, self.world_model, mode="standalone", **options)
                 )
             else:
-                out.append(BeliefFilter(self.layout, self.filter_models, **options))
+                out.append(BeliefFilter(self.layout, self.filter_models(setting), **options))
         elif method != "stale":
             raise ValueError(f"unknown method {method!r}; choose from {METHODS}.")
         return out
@@ -547,16 +560,31 @@ def run_experiment(
 
 
 def _write_model_choice(key: str, config: dict, objects, out_dir) -> None:
-    """``model_choice.json``: the per-block models of ``gru_kalman`` (``filter.block_models:
-    best_per_block``) and the open-loop errors they were chosen on. The context of the sequential
-    backend is this process's; for the other backends it is built here once more (a calibration
-    roll-out)."""
+    """``model_choice.json``: per group, the open-loop error of each candidate per block and step,
+    and ``gru_kalman``'s model per block for each horizon the settings ask for
+    (``filter.block_models: best_per_block``). The context of the sequential backend is this
+    process's; for the other backends it is built here once more (a calibration roll-out)."""
     if config["filter"]["block_models"] != "best_per_block" or not any(
         parse_method(m).base == "gru_kalman" for m in config["methods"]
     ):
         return
-    models = _context(key, config, objects).filter_models
-    report = {str(g): m.report for g, m in models.items()}
+    ctx = _context(key, config, objects)
+    if ctx._blocks is None:
+        return
+    report = {}
+    for group, (_, _, errors) in ctx._blocks.items():
+        g = next(h for h in ctx.layout.groups if h.group == group)
+        by_horizon = {}
+        for name in config["settings"]:
+            models = ctx.filter_models(parse_setting(name))[group]
+            by_horizon[str(models.report["horizon"])] = models.choice
+        report[str(group)] = {
+            "choice_by_horizon": by_horizon,
+            "open_loop_error_by_step": {
+                b.name: {n: [round(float(v), 6) for v in e[:, k]] for n, e in errors.items()}
+                for k, b in enumerate(g.blocks)
+            },
+        }
     with open(os.path.join(out_dir, "model_choice.json"), "w") as f:
         json.dump(report, f, indent=1)
 

@@ -74,12 +74,13 @@ def open_loop_error(
     actions: torch.Tensor | None = None,
     streams: StreamLayout | None = None,
 ) -> torch.Tensor:
-    """Mean open-loop prediction error per layout block ``[n_blocks]`` of ``model`` on delay-free
-    data: from every step ``t`` of an episode (the model's recurrent state teacher-forced up to
-    ``t``), rolled ``1..horizon`` steps on its own predictions, the squared error against the truth
-    divided by each feature's variance in the data, averaged over the block's features, the steps
-    and the starts whose roll stays inside their episode. Arguments as :func:`one_step_error`;
-    ``streams`` (default: the model's own) sets how blocks are grouped into streams.
+    """Open-loop prediction error per step and layout block ``[horizon, n_blocks]`` of ``model`` on
+    delay-free data: from every state ``t`` of an episode (the model's recurrent state
+    teacher-forced up to ``t``), rolled ``j = 1..horizon`` steps on its own predictions; row ``j - 1``
+    is the squared error of step ``j`` against the truth, divided by each feature's variance in the
+    data (per block and feature, over every state), averaged over the block's features and the
+    starts whose roll stays inside their episode. Arguments as :func:`one_step_error`; ``streams``
+    (default: the model's own) sets how blocks are grouped into streams.
 
     Example:
         >>> import torch
@@ -88,24 +89,28 @@ def open_loop_error(
         >>> g = GroupLayout("agents", 1, 1, (Block("b", (Segment(0, 1),)),))
         >>> obs = torch.arange(8.0).view(1, 8, 1, 1)  # moves by 1 per step
         >>> done = torch.zeros(1, 8, dtype=torch.bool)
-        >>> [round(float(open_loop_error(m, g, obs, done, 3)), 3)
-        ...  for m in (ZeroOrderHold(), DampedKinematic(1.0))]
-        [0.704, 0.13]
+        >>> open_loop_error(ZeroOrderHold(), g, obs, done, 3).view(-1)  # j^2 / var
+        tensor([0.1667, 0.6667, 1.5000])
+        >>> open_loop_error(DampedKinematic(1.0), g, obs, done, 3).view(-1)  # wrong only from t = 0
+        tensor([0.0238, 0.1111, 0.3000])
     """
     if streams is None:
         streams = StreamLayout(layout, joint=bool(getattr(model, "joint", False)))
     x, context, live = _prepared(model, layout, streams, observations, done, actions)
     t, s, d = x.shape
-    blocks = torch.arange(streams.k).repeat(s // streams.k)
+    k = streams.k
+    blocks = torch.arange(k).repeat(s // k)
     hidden = _teacher_forced(model, x, blocks, context, live)
     starts = t - 1
     xs, hs = x[:starts].reshape(-1, d), torch.stack(hidden[:starts]).reshape(starts * s, -1)
     rows = torch.arange(starts).repeat_interleave(s)  # the start of each rolled row
-    ok = torch.ones(starts * s, dtype=torch.bool)
-    var = x.reshape(-1, d)[live.reshape(-1)].var(0).clamp_min(1e-12) if live.any() else None
-    sq, count = torch.zeros(s, d), torch.zeros(s, 1)
     column = torch.arange(starts * s) % s  # the stream of each rolled row
+    ok = torch.ones(starts * s, dtype=torch.bool)
+    # per (block of the stream, feature), over every state of every receiver: [S, D] rows
+    var = x.view(t, -1, k, d).var((0, 1)).clamp_min(1e-12).repeat(s // k, 1)
     contexts = None if context is None else torch.stack([context(i) for i in range(t - 1)])
+    out = torch.zeros(horizon, layout.n_blocks)
+    sizes = torch.tensor(layout.block_sizes, dtype=torch.float32)
     for j in range(1, horizon + 1):
         step = (rows + j - 1).clamp_max(t - 2)  # the step each row takes now
         ok = ok & (rows + j <= t - 1) & live.reshape(-1)[step * s + column]
@@ -114,13 +119,13 @@ def open_loop_error(
         ctx = None if contexts is None else contexts[step, column]
         xs, hs = model.step(xs, hs, blocks.repeat(starts), ctx)
         target = x[(rows + j).clamp_max(t - 1), column]
-        err = (xs - target) ** 2 / var * ok.unsqueeze(-1)
-        sq += err.view(starts, s, d).sum(0)
-        count += ok.view(starts, s).sum(0).unsqueeze(-1)
-    per_block = sq.view(-1, streams.k, d).sum(0) / count.view(-1, streams.k, 1).sum(0).clamp_min(1)
-    per_feature = streams.to_comm(per_block.view(1, streams.k, d))
-    out = torch.zeros(layout.n_blocks).index_add_(0, layout.comm_block, per_feature.view(-1))
-    return out / torch.tensor(layout.block_sizes, dtype=torch.float32)
+        err = (xs - target) ** 2 / var[column] * ok.unsqueeze(-1)
+        sq = err.view(-1, k, d).sum(0)
+        count = ok.view(-1, k).sum(0).clamp_min(1).unsqueeze(-1)
+        per_feature = streams.to_comm((sq / count).view(1, k, d)).view(-1)
+        out[j - 1] = torch.zeros(layout.n_blocks).index_add_(0, layout.comm_block, per_feature)
+        out[j - 1] /= sizes
+    return out
 
 
 def _teacher_forced(model, x, blocks, context, live) -> list[torch.Tensor]:

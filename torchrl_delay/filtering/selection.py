@@ -4,8 +4,9 @@ A learned world model is not the best transition model of every block: a block t
 or moves with inertia the GRU did not learn, is predicted better by holding it or by extrapolating
 its velocity, and a user cannot know in advance which. :func:`choose_per_block` measures each
 candidate's **open-loop error** (:func:`~torchrl_delay.filtering.calibration.open_loop_error`: rolled
-from the true state for 1 to ``horizon`` steps, the way the filter predicts between packets) on
-delay-free data the world model was not trained on, and builds a :class:`PerBlockChoice`: one
+from the true state for 1 to ``horizon`` steps, the way the filter predicts between packets, with
+``horizon`` the channel's largest delay: the predictions the filter will make) on delay-free data
+the world model was not trained on, and builds a :class:`PerBlockChoice`: one
 transition model that runs every candidate and takes, per block, the prediction of the one with the
 lowest error. Its process noise is each chosen candidate's own. The choice and the errors are in
 :attr:`PerBlockChoice.report`.
@@ -42,7 +43,14 @@ from torchrl_delay.filtering.models import TransitionModel, encode_action
 from torchrl_delay.filtering.streams import StreamLayout
 from torchrl_delay.layouts.base import GroupLayout
 
-__all__ = ["TIE_MARGIN", "PerBlockChoice", "choose_per_block", "rollout_data"]
+__all__ = [
+    "TIE_MARGIN",
+    "PerBlockChoice",
+    "choose_from_errors",
+    "choose_per_block",
+    "open_loop_errors",
+    "rollout_data",
+]
 
 #: Relative margin by which another candidate must beat the first to be chosen for a block.
 TIE_MARGIN = 0.05
@@ -169,19 +177,43 @@ def choose_per_block(
 ) -> PerBlockChoice:
     """The :class:`PerBlockChoice` of ``models`` with, per block, the lowest open-loop error on
     ``observations`` ``[B, T, A, F]`` (``done`` ``[B, T]``, ``actions`` as for
-    :func:`~torchrl_delay.filtering.one_step_error`) over 1 to ``horizon`` steps.
+    :func:`~torchrl_delay.filtering.one_step_error`) over 1 to ``horizon`` steps: give the
+    channel's largest delay, the predictions the filter makes (:func:`open_loop_errors` and
+    :func:`choose_from_errors` in two steps, to choose for several horizons from one measurement)."""
+    errors = open_loop_errors(layout, models, observations, done, horizon, actions)
+    return choose_from_errors(layout, models, errors, horizon, process_noise)
 
-    The error of a block is the mean over its features of the squared error divided by the
-    feature's variance in the data, so no feature dominates by its units; the report holds it per
-    block and candidate."""
-    joint = any(bool(m.joint) for m in models.values())
-    streams = StreamLayout(layout, joint=joint)
-    scores = {}
-    for name, model in models.items():
-        err = open_loop_error(model, layout, observations, done, horizon, actions, streams)
-        scores[name] = err  # [n_blocks]
+
+@torch.no_grad()
+def open_loop_errors(
+    layout: GroupLayout,
+    models: Mapping[str, TransitionModel],
+    observations: torch.Tensor,
+    done: torch.Tensor,
+    horizon: int,
+    actions: torch.Tensor | None = None,
+) -> dict[str, torch.Tensor]:
+    """Each candidate's :func:`~torchrl_delay.filtering.calibration.open_loop_error`
+    ``[horizon, n_blocks]``, on the streams of the choice (joint if a candidate is)."""
+    streams = StreamLayout(layout, joint=any(bool(m.joint) for m in models.values()))
+    return {
+        name: open_loop_error(m, layout, observations, done, horizon, actions, streams)
+        for name, m in models.items()
+    }
+
+
+def choose_from_errors(
+    layout: GroupLayout,
+    models: Mapping[str, TransitionModel],
+    errors: Mapping[str, torch.Tensor],
+    horizon: int,
+    process_noise: Sequence[torch.Tensor | None] | None = None,
+) -> PerBlockChoice:
+    """The :class:`PerBlockChoice` from measured errors: per block, the candidate with the lowest
+    mean error over steps ``1..horizon`` (by more than :data:`TIE_MARGIN` to replace the first;
+    among the others, the earlier of equals)."""
     names = list(models)
-    table = torch.stack([scores[n] for n in names])  # [candidates, n_blocks]
+    table = torch.stack([errors[n][:horizon].mean(0) for n in names])  # [candidates, blocks]
     best = table.argmin(0)
     # another candidate only where it is clearly better than the first (not float noise)
     clearly = table.min(0).values < (1 - TIE_MARGIN) * table[0] - 1e-9
