@@ -269,8 +269,8 @@ def open_loop_by_feature(
 ) -> dict[str, list[float]]:
     """The per-block choice's open-loop error split by feature: on the runner's calibration
     roll-out (same env, seed and policy), each candidate rolled 1 to 12 steps from every true
-    state, the squared error divided by the feature's variance over the non-terminal states
-    (floored at 1e-12), as :func:`~torchrl_delay.filtering.calibration.open_loop_error` computes
+    state, the squared error divided by the feature's variance over every state (floored at
+    1e-12), as :func:`~torchrl_delay.filtering.calibration.open_loop_error` computes
     it before averaging over a block's features; ``"variance"`` holds that variance."""
     layout = task.make_layout()
     g = layout.groups[0]
@@ -295,7 +295,8 @@ def open_loop_by_feature(
         hidden = _teacher_forced(candidate, x, blocks, context, live)
         xs, hs = x[:-1].reshape(-1, d), torch.stack(hidden[:-1]).reshape((t - 1) * s, -1)
         rows, column = torch.arange(t - 1).repeat_interleave(s), torch.arange((t - 1) * s) % s
-        var = x.reshape(-1, d)[live.reshape(-1)].var(0).clamp_min(1e-12)
+        k = streams.k  # variance per block and feature over every state, as the library's
+        var = x.view(t, -1, k, d).var((0, 1)).clamp_min(1e-12).repeat(s // k, 1)
         ok = torch.ones((t - 1) * s, dtype=torch.bool)
         sq, count = torch.zeros(s, d), torch.zeros(s, 1)
         for j in range(1, SELECTION_HORIZON + 1):
@@ -303,13 +304,11 @@ def open_loop_by_feature(
             ok = ok & (rows + j <= t - 1) & live.reshape(-1)[step * s + column]
             xs, hs = candidate.step(xs, hs, blocks.repeat(t - 1), None)
             target = x[(rows + j).clamp_max(t - 1), column]
-            sq += ((xs - target) ** 2 / var * ok.unsqueeze(-1)).view(t - 1, s, d).sum(0)
+            sq += ((xs - target) ** 2 / var[column] * ok.unsqueeze(-1)).view(t - 1, s, d).sum(0)
             count += ok.view(t - 1, s).sum(0).unsqueeze(-1)
         per_block = sq.view(-1, streams.k, d).sum(0) / count.view(-1, streams.k, 1).sum(0)
         out[name] = streams.to_comm(per_block.view(1, streams.k, d))[0].tolist()
-        out["variance"] = streams.to_comm(var.expand(streams.k, d).reshape(1, streams.k, d))[
-            0
-        ].tolist()
+        out["variance"] = streams.to_comm(var[:k].reshape(1, k, d))[0].tolist()
     return out
 
 
@@ -432,21 +431,25 @@ def report(
     choice_path = work / "best_per_block" / "model_choice.json"
     if choice_path.exists():
         choice = json.loads(choice_path.read_text())
+        names = ("world_model", "kinematic", "hold")
         lines += [
-            "Per-block model of `gru_kalman` (`model_choice.json`: open-loop error over 1 to "
-            "12 steps on the runner's delay-free calibration roll-out, each feature's squared "
-            "error divided by its variance):",
+            "Per-block model of `gru_kalman` (`model_choice.json`): the choice for each delay "
+            "(open-loop steps 1 to the delay), and each candidate's open-loop error on the "
+            "runner's delay-free calibration roll-out, each feature's squared error divided by its "
+            "variance, at 1 step and averaged over 1 to 12 steps:",
             "",
-            "| group | block | chosen | world_model | kinematic | hold |",
-            "|---|---|---|---|---|---|",
+            "| group | block | chosen at d = "
+            + " / ".join(next(iter(choice.values()))["choice_by_horizon"])
+            + " | "
+            + " | ".join(f"{n} 1 step / 1-12" for n in names)
+            + " |",
+            "|---|---|---|" + "---|" * len(names),
         ]
         for group, rep in choice.items():
-            for block, errors in rep["open_loop_error"].items():
-                lines.append(
-                    f"| {group} | {block} | {rep['choice'][block]} | "
-                    + " | ".join(f"{errors[n]:.4f}" for n in ("world_model", "kinematic", "hold"))
-                    + " |"
-                )
+            for block, errors in rep["open_loop_error_by_step"].items():
+                chosen = " / ".join(c[block] for c in rep["choice_by_horizon"].values())
+                cells = [f"{errors[n][0]:.4f} / {statistics.fmean(errors[n]):.4f}" for n in names]
+                lines.append(f"| {group} | {block} | {chosen} | " + " | ".join(cells) + " |")
         lines.append("")
     history = record["history"]
     g = layout.groups[0]

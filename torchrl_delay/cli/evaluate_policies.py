@@ -15,7 +15,8 @@ still") and the scenario's built-in heuristic (where it has one; buzz_wire has n
 tasks the no-op action (index 0, "stay") are evaluated on the same seeds and episode length. MPE rows
 (QMIX policies and baselines) also give the return in pymarl/RDC's scale (the team reward is the *sum*
 over the controlled agents, ``n_agents`` times our mean) beside RDC's undelayed QMIX numbers
-(Spread -33.1, Tag 213.4; Tag is not comparable: RDC's prey is a pretrained policy, ours scripted).
+(Spread -33.1, Tag 213.4; Tag is comparable against RDC's prey only, EPyMARL's pretrained one:
+rows of a policy trained with env options, such as ``prey=pretrained``, name them beside the task).
 Returns are summed over the episode and averaged over agents
 (:func:`~torchrl_delay.envs.evaluate.episode_returns`).
 """
@@ -151,6 +152,7 @@ def evaluate_dir(directory, episodes: int, seed: int, tasks=None) -> list[dict]:
         meta = read_meta(js)
         task, env_kwargs = meta["task"], dict(meta["config"].get("env", {}))
         max_steps = int(env_kwargs.get("max_steps", 100))
+        label = _task_label(task, env_kwargs)
         t0 = time.perf_counter()
         policy = load_policy(js)
         rets, outcome = evaluate_with_outcome(policy, task, episodes, seed, env_kwargs)
@@ -163,7 +165,7 @@ def evaluate_dir(directory, episodes: int, seed: int, tasks=None) -> list[dict]:
         dims = meta.get("dims", {})
         rdc = _rdc_note(task, float(rets.mean()), dims)
         note = "; ".join(x for x in (note, rdc, outcome) if x)
-        rows.append(_row(task, js.stem, rets, max_steps, note))
+        rows.append(_row(label, js.stem, rets, max_steps, note))
         print(f"evaluated {js.stem} in {time.perf_counter() - t0:.1f}s", flush=True)
         key = (task, max_steps, tuple(sorted(env_kwargs.items())))
         if key in baselines_done:
@@ -171,24 +173,35 @@ def evaluate_dir(directory, episodes: int, seed: int, tasks=None) -> list[dict]:
         baselines_done.add(key)
         rets, outcome = evaluate_with_outcome(None, task, episodes, seed, env_kwargs)
         note = "; ".join(x for x in (_rdc_note(task, float(rets.mean()), dims), outcome) if x)
-        rows.append(_row(task, "random", rets, max_steps, note))
+        rows.append(_row(label, "random", rets, max_steps, note))
         if task.startswith("mpe/") and dims:  # discrete actions: 0 is "stay"
             rets = evaluate_policy(NoOpAction(dims), task, episodes, seed, env_kwargs)
             note = _rdc_note(task, float(rets.mean()), dims)
-            rows.append(_row(task, "no-op action (stay)", rets, max_steps, note))
+            rows.append(_row(label, "no-op action (stay)", rets, max_steps, note))
         for group, dims in meta.get("dims", {}).items():
             if task.startswith("vmas/"):  # continuous actions
                 zero = ZeroAction(dims["action_dim"], group)
                 rets = evaluate_policy(zero, task, episodes, seed, env_kwargs)
-                rows.append(_row(task, "zero action (stand still)", rets, max_steps))
+                rows.append(_row(label, "zero action (stand still)", rets, max_steps))
         if task.startswith("vmas/"):
             try:
                 heuristic = VmasHeuristicPolicy(task.split("/", 1)[1])
             except ValueError:  # e.g. buzz_wire ships no HeuristicPolicy
                 continue
             rets = evaluate_policy(heuristic, task, episodes, seed, env_kwargs)
-            rows.append(_row(task, "heuristic (VMAS built-in)", rets, max_steps))
+            rows.append(_row(label, "heuristic (VMAS built-in)", rets, max_steps))
     return rows
+
+
+def _task_label(task: str, env_kwargs: dict) -> str:
+    """The task, with the env options a policy was trained with beside it (``max_steps`` has its
+    own column): ``mpe/simple_tag_v3 [prey=pretrained]``."""
+    options = {
+        k: v for k, v in sorted(env_kwargs.items()) if k not in ("max_steps", "max_episode_steps")
+    }
+    if not options:
+        return task
+    return f"{task} [{', '.join(f'{k}={v}' for k, v in options.items())}]"
 
 
 def to_markdown(rows: list[dict], seed: int) -> str:
