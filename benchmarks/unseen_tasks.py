@@ -343,7 +343,7 @@ def _feature_table(g: GroupLayout, by_feature: dict, components: list) -> list[s
         "The same open-loop errors per feature (the block's error is their mean; each feature "
         "in the absolute frame the filter works in, a relative one plus the receiver's own "
         "feature it is anchored to), the variance "
-        "over the calibration roll-out's non-terminal states each is divided by, and the world "
+        "over every state of the calibration roll-out each is divided by, and the world "
         "model's one-step validation nMSE per feature:",
         "",
         "| | " + " | ".join(labels) + " |",
@@ -359,11 +359,7 @@ def _feature_table(g: GroupLayout, by_feature: dict, components: list) -> list[s
         floored = by_feature["variance"][top] <= 1e-12
         lines.append(
             f"* {name}: the largest term is {labels[top]} ({share:.1%} of the sum over features)"
-            + (
-                ", a feature constant on the non-terminal states: its variance is the 1e-12 floor."
-                if floored
-                else "."
-            )
+            + (", a constant feature: its variance is the 1e-12 floor." if floored else ".")
         )
     return [*lines, ""]
 
