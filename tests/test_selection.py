@@ -135,3 +135,14 @@ def test_the_choice_follows_the_horizon_the_delay_asks_for():
     # within the tie margin the first candidate stays
     close = {"world_model": flat, "kinematic": flat * 0.97}
     assert set(choose_from_errors(G, models, close, 4).choice.values()) == {"world_model"}
+
+
+def test_a_candidate_no_block_uses_is_not_run():
+    class Exploding(ZeroOrderHold):
+        def step(self, x, h, block, context=None):
+            raise AssertionError("an unused candidate ran")
+
+    m = PerBlockChoice(G, {"unused": Exploding(), "hold": ZeroOrderHold()}, [1, 1])
+    x = torch.ones(2, 2)
+    out, _ = m.step(x, m.init_hidden(x), torch.tensor([0, 1]))
+    assert torch.equal(out, x)

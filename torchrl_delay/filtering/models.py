@@ -67,6 +67,7 @@ __all__ = [
     "ZeroOrderHold",
     "action_classes",
     "encode_action",
+    "executed_actions",
     "known_inputs_of",
     "model_dtype",
 ]
@@ -170,6 +171,22 @@ def encode_action(action: torch.Tensor, classes: int | None = None) -> torch.Ten
         )
     index = action.squeeze(-1) if action.dim() and action.shape[-1] == 1 else action
     return torch.nn.functional.one_hot(index.long(), classes).float()
+
+
+def executed_actions(td, g, classes: int | None = None) -> torch.Tensor:
+    """The actions executed at each transition of a TorchRL rollout ``td`` for group ``g``
+    (``executed_action`` of an ``ActionDelay``, else the commanded ``action``), encoded as model
+    inputs (:func:`encode_action`)."""
+    group = () if g.group is None else (g.group,)
+    executed = ("next", *group, "executed_action")
+    key = executed if executed in td.keys(True) else (*group, "action")
+    action = td.get(key, None)
+    if action is None:
+        raise KeyError(
+            f"the data holds no executed actions {g.key('action')!r} (a torchrl rollout or "
+            "collector batch holds them)."
+        )
+    return encode_action(action, classes)
 
 
 def model_dtype(model: TransitionModel) -> torch.dtype | None:

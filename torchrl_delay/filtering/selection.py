@@ -39,7 +39,7 @@ from torch import nn
 
 from torchrl_delay._utils import key_tuple
 from torchrl_delay.filtering.calibration import open_loop_error
-from torchrl_delay.filtering.models import TransitionModel, encode_action
+from torchrl_delay.filtering.models import TransitionModel, executed_actions
 from torchrl_delay.filtering.streams import StreamLayout
 from torchrl_delay.layouts.base import GroupLayout
 
@@ -103,6 +103,8 @@ class PerBlockChoice(TransitionModel):
         self._noise = list(process_noise) if process_noise is not None else None
         self.report = dict(report or {}, choice=self.choice)
         self._hidden: list[int] = []
+        #: candidates some block uses: the others are not run (their state is carried unchanged)
+        self._used = [i in set(choice) for i in range(len(self.models))]
 
     def init_hidden(self, x0: torch.Tensor) -> torch.Tensor:
         parts = [m.init_hidden(x0) for m in self.models]
@@ -117,15 +119,19 @@ class PerBlockChoice(TransitionModel):
         mask = self._mask(block)
         x_next, h_next = None, []
         for i, (m, h_i) in enumerate(zip(self.models, hs, strict=True)):
-            ctx = context if int(getattr(m, "context_dim", 0)) else None
-            x_i, h_i = m.step(x, h_i, block, ctx)
-            x_next = x_i if x_next is None else torch.where(mask == i, x_i, x_next)
+            if self._used[i]:
+                ctx = context if int(getattr(m, "context_dim", 0)) else None
+                x_i, h_i = m.step(x, h_i, block, ctx)
+                x_next = x_i if x_next is None else torch.where(mask == i, x_i, x_next)
             h_next.append(h_i)
         return x_next, torch.cat(h_next, -1)
 
     def jacobian_diag(self, x, h, block):
         hs = h.split(self._hidden or [0] * len(self.models), -1)
-        jacs = [m.jacobian_diag(x, h_i, block) for m, h_i in zip(self.models, hs, strict=True)]
+        jacs = [
+            m.jacobian_diag(x, h_i, block) if used else None
+            for m, h_i, used in zip(self.models, hs, self._used, strict=True)
+        ]
         if all(j is None for j in jacs):
             return None
         mask, out = self._mask(block), torch.ones_like(x)
@@ -244,7 +250,5 @@ def rollout_data(td, g: GroupLayout, action_classes: int | None = None, actions:
     done = torch.cat([torch.zeros_like(done[:, :1]), done], 1)
     if not actions:
         return obs, done, None
-    executed = ("next", *key_tuple(g.key("executed_action")))
-    action = td.get(executed) if executed in td.keys(True) else get(g.key("action"))
-    action = encode_action(action, action_classes)
+    action = executed_actions(td, g, action_classes)
     return obs, done, torch.cat([action, action[:, -1:]], 1)

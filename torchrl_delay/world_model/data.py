@@ -70,7 +70,7 @@ from tqdm.auto import tqdm
 from torchrl_delay._utils import iter_transforms, key_tuple
 from torchrl_delay.channel import DelayChannel, FixedDelay
 from torchrl_delay.envs.resolve import is_callable_spec, resolve_env_factory, resolve_layout
-from torchrl_delay.filtering.models import action_classes, encode_action
+from torchrl_delay.filtering.models import action_classes, executed_actions
 from torchrl_delay.filtering.streams import StreamLayout
 from torchrl_delay.layouts import get_layout
 from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
@@ -99,17 +99,15 @@ def resolve_group(layout: ObservationLayout | GroupLayout, group: str | None = N
 
 
 def _executed_actions(td: TensorDictBase, g: GroupLayout, classes: int | None) -> torch.Tensor:
-    """The actions executed at each transition (``executed_action`` of an ``ActionDelay``, else the
-    commanded ``action``), encoded as model inputs."""
-    executed = ("next", *key_tuple(g.key("executed_action")))
-    key = executed if executed in td.keys(True) else g.key("action")
-    action = td.get(key, None)
-    if action is None:
+    """:func:`~torchrl_delay.filtering.models.executed_actions`, with the error naming
+    ``actions=True``."""
+    try:
+        return executed_actions(td, g, classes)
+    except KeyError:
         raise KeyError(
             f"actions=True needs the executed actions {g.key('action')!r} in the data (a torchrl "
             "rollout or collector batch holds them)."
-        )
-    return encode_action(action, classes)
+        ) from None
 
 
 def unwrap_episodes(comm: torch.Tensor, starts: torch.Tensor, layout: GroupLayout) -> torch.Tensor:
