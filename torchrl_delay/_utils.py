@@ -85,6 +85,23 @@ def derive_seed(seed: int, salt: int) -> int:
     return (z ^ (z >> 31)) & 0x7FFFFFFFFFFFFFFF
 
 
+def check_number(
+    value, name: str, lower: float, strict: bool, owner: str = "BeliefFilter"
+) -> float:
+    """``value`` as a finite float ``> lower`` (``strict``) or ``>= lower``, else a ``ValueError``
+    naming ``owner`` (bools, strings and NaN/inf are refused)."""
+    ok = (
+        not isinstance(value, bool)
+        and isinstance(value, numbers.Real)
+        and math.isfinite(value)
+        and (value > lower if strict else value >= lower)
+    )
+    if not ok:
+        bound = f"> {lower:g}" if strict else f">= {lower:g}"
+        raise ValueError(f"{owner}: {name} must be a finite number {bound}, got {value!r}.")
+    return float(value)
+
+
 def check_bool(value, name: str, owner: str) -> bool:
     """``value`` as a ``bool``; a ``TypeError`` naming ``owner`` and ``name`` for anything else.
 

@@ -32,7 +32,7 @@ import difflib
 from dataclasses import dataclass
 from typing import Literal
 
-from torchrl_delay._utils import check_seed
+from torchrl_delay._utils import check_number, check_seed
 from torchrl_delay.config import option
 from torchrl_delay.envs import TASKS
 from torchrl_delay.experiments.settings import METHODS, parse_method, parse_setting
@@ -137,14 +137,17 @@ class FilterConfig:
     selection_horizon: int = option(12, help="open-loop steps 1..H of best_per_block's error, >= 1")
 
     def __post_init__(self) -> None:
-        # imported here: a config is read (and --help answered) without importing torch
-        from torchrl_delay.filtering.noise import check_measurement_noise, check_number
-
-        check_measurement_noise(self.measurement_noise, self.measurement_ratio, [None])
+        if self.measurement_ratio is not None:
+            if self.measurement_noise != "channel":
+                raise ValueError(
+                    "BeliefFilter: give measurement_noise (R itself) or measurement_ratio "
+                    "(R = c · Q), not both."
+                )
+            check_number(self.measurement_ratio, "measurement_ratio", 0, False, "filter")
         if not isinstance(self.measurement_noise, str):
-            check_number(self.measurement_noise, "measurement_noise", 0, False)
-        check_number(self.process_noise_scale, "process_noise_scale", 0, False)
-        check_number(self.covariance_cap, "covariance_cap", 0, True)
+            check_number(self.measurement_noise, "measurement_noise", 0, False, "filter")
+        check_number(self.process_noise_scale, "process_noise_scale", 0, False, "filter")
+        check_number(self.covariance_cap, "covariance_cap", 0, True, "filter")
         if self.selection_horizon < 1:
             raise ValueError(f"selection_horizon must be >= 1, got {self.selection_horizon}")
 

@@ -34,12 +34,9 @@ Example:
 
 from __future__ import annotations
 
-import math
-import numbers
-
 import torch
 
-from torchrl_delay._utils import iter_transforms
+from torchrl_delay._utils import check_number, iter_transforms
 from torchrl_delay.channel.noise import ObservationNoise
 from torchrl_delay.filtering.checks import per_group
 from torchrl_delay.filtering.streams import StreamLayout
@@ -57,20 +54,6 @@ __all__ = [
 
 #: ``R`` of a noise-free packet, relative to ``Q`` (see the module docstring).
 MEASUREMENT_FLOOR = 1e-3
-
-
-def check_number(value, name: str, lower: float, strict: bool) -> float:
-    """``value`` as a finite float ``> lower`` (``strict``) or ``>= lower``, else a ``ValueError``."""
-    ok = (
-        not isinstance(value, bool)
-        and isinstance(value, numbers.Real)
-        and math.isfinite(value)
-        and (value > lower if strict else value >= lower)
-    )
-    if not ok:
-        bound = f"> {lower:g}" if strict else f">= {lower:g}"
-        raise ValueError(f"BeliefFilter: {name} must be a finite number {bound}, got {value!r}.")
-    return float(value)
 
 
 def noise_tensor(value, g: GroupLayout, streams: StreamLayout, name: str) -> torch.Tensor:

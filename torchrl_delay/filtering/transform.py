@@ -76,7 +76,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-from torchrl_delay._utils import env_reset_mask, key_tuple, parent_env
+from torchrl_delay._utils import check_number, env_reset_mask, key_tuple, parent_env
 from torchrl_delay.channel.transform import ChannelKeys
 from torchrl_delay.filtering.checks import (
     check_action_spec,
@@ -97,7 +97,6 @@ from torchrl_delay.filtering.models import (
 )
 from torchrl_delay.filtering.noise import (
     check_measurement_noise,
-    check_number,
     measurement_noise_of,
     process_noise_of,
 )
