@@ -110,7 +110,6 @@ def open_loop_error(
     var = x.view(t, -1, k, d).var((0, 1)).clamp_min(1e-12).repeat(s // k, 1)
     contexts = None if context is None else torch.stack([context(i) for i in range(t - 1)])
     out = torch.zeros(horizon, layout.n_blocks)
-    sizes = torch.tensor(layout.block_sizes, dtype=torch.float32)
     for j in range(1, horizon + 1):
         step = (rows + j - 1).clamp_max(t - 2)  # the step each row takes now
         ok = ok & (rows + j <= t - 1) & live.reshape(-1)[step * s + column]
@@ -119,13 +118,18 @@ def open_loop_error(
         ctx = None if contexts is None else contexts[step, column]
         xs, hs = model.step(xs, hs, blocks.repeat(starts), ctx)
         target = x[(rows + j).clamp_max(t - 1), column]
-        err = (xs - target) ** 2 / var[column] * ok.unsqueeze(-1)
-        sq = err.view(-1, k, d).sum(0)
-        count = ok.view(-1, k).sum(0).clamp_min(1).unsqueeze(-1)
-        per_feature = streams.to_comm((sq / count).view(1, k, d)).view(-1)
-        out[j - 1] = torch.zeros(layout.n_blocks).index_add_(0, layout.comm_block, per_feature)
-        out[j - 1] /= sizes
+        out[j - 1] = _per_block((xs - target) ** 2 / var[column], ok, streams, layout)
     return out
+
+
+def _per_block(err: torch.Tensor, ok: torch.Tensor, streams: StreamLayout, layout) -> torch.Tensor:
+    """Mean of ``err`` ``[R, D]`` over the rows ``ok``, per layout block (over its features)."""
+    k, d = streams.k, streams.d
+    sq = (err * ok.unsqueeze(-1)).view(-1, k, d).sum(0)
+    count = ok.view(-1, k).sum(0).clamp_min(1).unsqueeze(-1)
+    per_feature = streams.to_comm((sq / count).view(1, k, d)).view(-1)
+    out = torch.zeros(layout.n_blocks).index_add_(0, layout.comm_block, per_feature)
+    return out / torch.tensor(layout.block_sizes, dtype=torch.float32)
 
 
 def _teacher_forced(model, x, blocks, context, live) -> list[torch.Tensor]:

@@ -21,6 +21,7 @@ __all__ = [
     "check_action_spec",
     "check_channel_layout",
     "check_model",
+    "check_outputs",
     "check_packet_shapes",
     "check_steps",
     "model_inputs",
@@ -59,6 +60,21 @@ def check_steps(value, name: str, none_ok: bool = False, upper: int | None = Non
         what = f"an integer in [0, {upper}]" if upper is not None else "an integer >= 0"
         raise ValueError(f"{name} must be {'None or ' if none_ok else ''}{what}, got {value!r}.")
     return int(value)
+
+
+def check_outputs(outputs, known: tuple[str, ...]) -> tuple[str, ...]:
+    """The filter's optional outputs: a sequence of known names (a bare string is refused)."""
+    if isinstance(outputs, str):
+        raise TypeError(
+            f"BeliefFilter: outputs is a sequence of names, got the string {outputs!r}; pass "
+            f"outputs=({outputs!r},)."
+        )
+    bad = set(outputs) - set(known)
+    if bad:
+        raise ValueError(
+            f"Unknown outputs {sorted(bad)}; choose from {', '.join(repr(k) for k in known)}."
+        )
+    return tuple(outputs)
 
 
 def check_model(g: GroupLayout, model) -> None:

@@ -82,6 +82,7 @@ from torchrl_delay.filtering.checks import (
     check_action_spec,
     check_channel_layout,
     check_model,
+    check_outputs,
     check_packet_shapes,
     check_steps,
     model_inputs,
@@ -192,17 +193,7 @@ class BeliefFilter(Transform):
             raise ValueError(
                 "lookahead predicts past now and horizon caps the prediction before now: use one."
             )
-        if isinstance(outputs, str):
-            raise TypeError(
-                f"BeliefFilter: outputs is a sequence of names, got the string {outputs!r}; pass "
-                f"outputs=({outputs!r},)."
-            )
-        bad = set(outputs) - set(OUTPUTS)
-        if bad:
-            raise ValueError(
-                f"Unknown outputs {sorted(bad)}; choose from 'variance', 'age', 'error'."
-            )
-        self.outputs, self.keys = tuple(outputs), keys or ChannelKeys()
+        self.outputs, self.keys = check_outputs(outputs, OUTPUTS), keys or ChannelKeys()
         models = per_group(model, groups, "model", "transition model")
         for g in layout.groups:
             check_model(g, models[g.group])
