@@ -267,9 +267,14 @@ class KalmanStreams(nn.Module):
         """The known inputs of a model step from ring slot ``prev`` to ``slot``, per stream
         ``[S, W]``: ``[local(prev), local(slot)]`` and the action into ``slot``, each receiver's row
         repeated over its streams."""
+        return self.known_inputs(prev, slot, None if self.action is None else self.action[slot])
+
+    def known_inputs(self, prev: int, slot: int, action: torch.Tensor | None) -> torch.Tensor:
+        """``[local(prev), local(slot)]`` and ``action`` ``[N·A, A_dim]`` (``None``: none), each
+        receiver's row repeated over its streams."""
         parts = [] if self.local is None else [self.local[prev], self.local[slot]]
-        if self.action is not None:
-            parts.append(self.action[slot])
+        if action is not None:
+            parts.append(action)
         return torch.cat(parts, -1).repeat_interleave(self.shape[2], 0)
 
     # ------------------------------------------------------------------ reset
@@ -404,10 +409,8 @@ class KalmanStreams(nn.Module):
             for j in range(steps):
                 ctx = None
                 if self.has_context:
-                    parts = [] if self.local is None else [self.local[p], self.local[p]]
-                    if self.commands is not None:
-                        parts.append(self.commands[j])
-                    ctx = torch.cat(parts, -1).repeat_interleave(self.shape[2], 0)
+                    command = None if self.commands is None else self.commands[j]
+                    ctx = self.known_inputs(p, p, command)
                 x, h = model.step(x, h, c.block, ctx)
                 P = torch.minimum(P + c.process_noise, c.cap)
         finally:

@@ -149,15 +149,19 @@ class ExactRollout:
     def predict(self, state, model, plan: WalkPlan, i, slot, prev, has_jac, now: bool) -> None:
         """Re-predict the entry at ``slot`` from ``prev`` for the streams ``plan.run[i]``."""
         n_run = plan.predicted[i]
-        state.model_steps += n_run
-        if self.trace is not None:
-            self.trace.append(n_run)
-        ctx = state.context(prev, slot) if state.has_context else None
+        ctx = self.count(state, n_run, prev, slot)
         if n_run == state.n_streams:  # every stream: no gather
             self.model_step(state, model, slot, prev, None, ctx, has_jac)
             return
         idx = plan.run[i].nonzero().squeeze(-1)
         self.model_step(state, model, slot, prev, idx, ctx, has_jac)
+
+    def count(self, state: KalmanStreams, n_run: int, prev: int, slot: int):
+        """Count (and trace) a model step of ``n_run`` streams; returns its known inputs."""
+        state.model_steps += n_run
+        if self.trace is not None:
+            self.trace.append(n_run)
+        return state.context(prev, slot) if state.has_context else None
 
     @staticmethod
     def model_step(state, model, slot, prev, idx, ctx, has_jac) -> None:
@@ -218,10 +222,7 @@ class PropagatedRollout(ExactRollout):
             return
         if plan.predicted[i] != state.n_streams:  # not reached: the current stamp runs every stream
             raise AssertionError("propagated roll-out: a gathered model step")
-        state.model_steps += plan.predicted[i]
-        if self.trace is not None:
-            self.trace.append(plan.predicted[i])
-        ctx = state.context(prev, slot) if state.has_context else None
+        ctx = self.count(state, plan.predicted[i], prev, slot)
         x_pred, x_prev, jac = self.model_step(state, model, slot, prev, None, ctx, has_jac)
         self.freeze(state, slot, x_pred, x_prev, jac)
 
