@@ -141,6 +141,26 @@ def test_relative_block_packets_in_absolute_frame_and_view_in_observed_frame():
     )
 
 
+@pytest.mark.parametrize(
+    "blocks",
+    [
+        (Block("a", (Segment(1, 2),)), Block("b", (Segment(3, 2, anchor=5),))),  # contiguous, equal
+        (Block("a", (Segment(4, 1),)), Block("b", (Segment(1, 2, anchor=5), Segment(7, 1)))),
+    ],
+)
+def test_layout_fast_paths_match_the_index_form(blocks):
+    # the channel's and filter's slice / repeat paths against the plain index tensors
+    g = GroupLayout(group="agents", obs_dim=8, n_agents=2, blocks=blocks)
+    obs = torch.randn(3, 2, 8)
+    assert torch.equal(g.comm_features(obs), obs.index_select(-1, g.comm_index))
+    comm = torch.randn(3, 2, g.comm_dim)
+    assert torch.equal(g.with_comm(obs, comm), obs.index_copy(-1, g.comm_index, comm))
+    per_block = torch.randint(0, 9, (3, 2, g.n_blocks))
+    assert torch.equal(g.block_features(per_block), per_block.index_select(-1, g.comm_block))
+    assert g.common_block_size == (2 if blocks[0].size == blocks[1].size else None)
+    torch.testing.assert_close(g.from_absolute(g.to_absolute(obs), obs), obs)
+
+
 def test_fifo_keeps_order_and_several_packets_arrive_in_one_step():
     # stream delays per emission step: 4, 3, 2, 1, 0 -> FIFO: all five arrive together at t=5
     T = 5

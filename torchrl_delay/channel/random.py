@@ -83,6 +83,7 @@ class StreamRandom:
         env = torch.arange(self.n_envs, dtype=torch.long, device=self.device)
         self._env_key = _combine(base.to(self.device), env)  # [N]
         self.episode = torch.full((self.n_envs,), -1, dtype=torch.long, device=self.device)
+        self._episode_key = _combine(self._env_key, self.episode & _M32)  # [N], per episode
         self._key = self._env_key.clone()
         self._draw = 0
         self._counters: dict[int, torch.Tensor] = {}
@@ -91,6 +92,7 @@ class StreamRandom:
     def new_episode(self, mask: torch.Tensor) -> None:
         """Start a new episode in the environments where ``mask`` ``[N]`` is True."""
         self.episode = self.episode + mask.to(device=self.device, dtype=torch.long)
+        self._episode_key = _combine(self._env_key, self.episode & _M32)
 
     def episode_key(self, salt: int) -> torch.Tensor:
         """A 32-bit key per env ``[N]`` of ``(seed, env, episode, salt)``, constant over an episode.
@@ -102,8 +104,9 @@ class StreamRandom:
 
     def begin(self, step: torch.Tensor) -> None:
         """Key this step's draws by each env's episode and episode ``step`` ``[N]``."""
-        key = _combine(self._env_key, self.episode & _M32)
-        self._key = _combine(key, step.to(device=self.device, dtype=torch.long) & _M32)
+        self._key = _combine(
+            self._episode_key, step.to(device=self.device, dtype=torch.long) & _M32
+        )
         self._draw = 0
 
     def _bits(self, shape: tuple[int, ...]) -> torch.Tensor:

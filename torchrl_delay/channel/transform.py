@@ -143,6 +143,7 @@ class _GroupState:
         self.loss_state: torch.Tensor | None = None
         self.rng: StreamRandom | None = None  # this group's per-env random streams
         self.shape = (n, a, k)
+        self.stream_index = torch.arange(n * a * k, device=device)  # (env, receiver, block) rows
         self.ring = 0  # the slot written last; one global pointer for all envs
         # Per-stream packet counters; delivered = emitted - lost - overflow - in flight - dropped.
         self.emitted = torch.zeros(n, a, k, dtype=torch.long, device=device)
@@ -239,6 +240,8 @@ class DelayChannel(SeededTransform):
                 raise KeyError(f"No period for group {g.group!r}; the mapping has {list(period)}.")
             p = period[g.group] if isinstance(period, Mapping) else period
             self._period[g.group] = self._check_period(g, p)
+        # groups with a block emitting less often than every step (else emission is not computed)
+        self._multirate = {g: bool((p > 1).any()) for g, p in self._period.items()}
         for what, value in (("delay", delay), ("loss", loss), ("period", period)):
             if isinstance(value, Mapping):  # a group missing from it was named above
                 check_group_keys(value, [g.group for g in groups], what, "DelayChannel")
@@ -440,7 +443,7 @@ class DelayChannel(SeededTransform):
     ) -> None:
         n = flat.shape[0]
         m3 = mask.view(-1, 1, 1)
-        raw = flat.index_select(-1, g.comm_index.to(flat.device))
+        raw = g.comm_features(flat)
         st.shown_raw = torch.where(m3, raw, st.shown_raw)
         st.shown_stamp = st.shown_stamp.masked_fill(m3, 0)
         st.dropped += st.queue.drop(mask)
@@ -468,7 +471,7 @@ class DelayChannel(SeededTransform):
         pmask = torch.zeros(n, a, m, k, dtype=torch.bool, device=flat.device)
         pmask[:, :, -1] = True
         pmask = pmask & mask.view(-1, 1, 1, 1)
-        value.masked_fill_(~pmask[..., g.comm_block.to(flat.device)], 0)
+        value.masked_fill_(~g.block_features(pmask), 0)
         return value, stamp, age, pmask
 
     # ------------------------------------------------------------------ step
@@ -494,8 +497,6 @@ class DelayChannel(SeededTransform):
         dev = flat.device
         n, a, k = st.shape
         L = self.n_slots
-        comm_index = g.comm_index.to(dev)
-        comm_block = g.comm_block.to(dev)
 
         st.step = st.step + 1
         t = st.step  # [N]
@@ -503,28 +504,35 @@ class DelayChannel(SeededTransform):
         gen.begin(t)
         # 1. record this step in the ring (one global slot for all envs)
         st.ring = slot = st.queue.next_slot()
-        st.hist_raw[slot] = flat.index_select(-1, comm_index)
+        st.hist_raw[slot] = g.comm_features(flat)
         st.hist_abs[slot] = g.to_absolute(flat)
         st.slot_stamp[slot] = t
 
         # 2. emit (period, loss, delay) and find what is due now. Packet mode keeps, per ring slot, the
         #    steps left until arrival (uint8: the small-integer ops are several times faster than int64).
-        period = self._period[g.group].to(dev)
-        emitted = ((t.view(-1, 1, 1) + st.phase) % period == 0).expand(n, a, k)
         delay_model = self._delay[g.group]
         tau, st.delay_state = delay_model.sample(st.delay_state, t, gen, max_delay=self.max_delay)
         lost, st.loss_state = self._loss[g.group].sample(st.loss_state, t, gen)
         overflow = tau > self.max_delay
-        sent = emitted & ~lost & ~overflow
+        if self._multirate[g.group]:
+            period = self._period[g.group].to(dev)
+            emitted = ((t.view(-1, 1, 1) + st.phase) % period == 0).expand(n, a, k)
+            sent = emitted & ~lost & ~overflow
+            st.emitted += emitted
+            st.lost += emitted & lost
+            st.overflow += emitted & ~lost & overflow
+        else:  # every block emits at every step
+            kept = ~lost
+            sent = kept & ~overflow
+            st.emitted += 1
+            st.lost += lost
+            st.overflow += kept & overflow
         due = st.queue.push(
             tau.clamp_max(self.max_delay),
             sent,
             receiver_side=delay_model.receiver_side,
             fifo=self.fifo,
         )
-        st.emitted += emitted
-        st.lost += emitted & lost
-        st.overflow += emitted & ~lost & overflow
 
         # 3. this step's arrivals on the stamp window: window slot m holds stamp t - (L - 1) + m, so the
         #    stamp and age of a slot follow from its index (zero-copy views); only the mask is data.
@@ -541,22 +549,25 @@ class DelayChannel(SeededTransform):
         update = (newest > 0) & (newest_stamp > st.shown_stamp)
         st.shown_stamp = torch.where(update, newest_stamp, st.shown_stamp)
         newest_slot = (slot + newest) % L  # window position p (1-based) is ring slot slot + p
-        feat_slot = newest_slot.index_select(-1, comm_block).unsqueeze(0)  # [1, N, A, C]
-        fresh = st.hist_raw.gather(0, feat_slot).squeeze(0)
-        st.shown_raw = torch.where(update.index_select(-1, comm_block), fresh, st.shown_raw)
+        d = g.common_block_size
+        if d is not None:  # equal blocks: one row per (stream, block) of the ring [L * N*A*K, d]
+            rows = newest_slot.view(-1) * (n * a * k) + st.stream_index
+            fresh = st.hist_raw.view(-1, d).index_select(0, rows).view(n, a, k * d)
+        else:
+            feat_slot = g.block_features(newest_slot).unsqueeze(0)  # [1, N, A, C]
+            fresh = st.hist_raw.gather(0, feat_slot).squeeze(0)
+        st.shown_raw = torch.where(g.block_features(update), fresh, st.shown_raw)
         st.delay_hist += wmask.view(L, -1).sum(1).flip(0)  # window slot m has delay L - 1 - m
 
         if not self.emit_packets:
             return None
         # 5. packet values (absolute frame); slots without an arrival are zeroed, never left holding
         #    data that was not delivered.
-        sizes = g.block_sizes
-        if len(set(sizes)) == 1:
+        if d is not None:
             # Equal block sizes: a zero window and a copy of only the arrived blocks (a few per stream
             # out of M), gathered from the ring by linear index. *Decision*: the dense alternative
             # (roll the ring, multiply by the mask) reads and writes the whole M x C window twice;
             # this writes it once (the zero fill) and moves only what arrived.
-            d = sizes[0]
             nak = n * a * k
             w = wmask.view(-1).nonzero().squeeze(-1)  # arrivals, as window (slot, stream, block)
             pos = torch.div(w, nak, rounding_mode="floor")
@@ -566,7 +577,7 @@ class DelayChannel(SeededTransform):
         else:
             value = _window(st.hist_abs, slot)  # [M, N, A, C]
             # masked_fill, not a multiply: NaN x 0 is NaN, and an empty slot must read exactly 0
-            value.masked_fill_(~wmask.index_select(-1, comm_block), 0)
+            value.masked_fill_(~g.block_features(wmask), 0)
         # Time-major results are exposed as [N, A, M, ...] views (no copy on the step path).
         return tuple(x.permute(1, 2, 0, 3) for x in (value, stamp, age, wmask))
 
@@ -576,7 +587,7 @@ class DelayChannel(SeededTransform):
         truth_key = g.key(self.keys.true_observation)
         if td.get(truth_key, None) is None:
             td.set(truth_key, obs.clone())
-        view = flat.index_copy(-1, g.comm_index.to(flat.device), st.shown_raw)
+        view = g.with_comm(flat, st.shown_raw)
         td.set(g.obs_key, self._unflat(g, view, lead))
         age = st.step.view(-1, 1, 1) - st.shown_stamp
         td.set(g.key(self.keys.block_age), self._unflat(g, age, lead))

@@ -314,6 +314,14 @@ class GroupLayout:
         object.__setattr__(self, "comm_sign", torch.tensor(comm_sign))
         object.__setattr__(self, "comm_period", torch.tensor(comm_period))
         object.__setattr__(self, "feature_block", feature_block)
+        lo = comm_index[0] if comm_index else 0
+        contiguous = comm_index == list(range(lo, lo + len(comm_index)))
+        # the communicated features as one slice when they are a contiguous range (views, no gather)
+        object.__setattr__(
+            self, "_comm_slice", slice(lo, lo + len(comm_index)) if contiguous else None
+        )
+        object.__setattr__(self, "_equal_blocks", len({b.size for b in self.blocks}) == 1)
+        object.__setattr__(self, "_index_cache", {})
 
     # ------------------------------------------------------------------ description
     @property
@@ -343,6 +351,11 @@ class GroupLayout:
         return out
 
     @property
+    def common_block_size(self) -> int | None:
+        """The size every block has, or ``None`` when the sizes differ (or there is no block)."""
+        return self.blocks[0].size if self._equal_blocks else None
+
+    @property
     def local_index(self) -> torch.Tensor:
         return (self.feature_block < 0).nonzero().squeeze(-1)
 
@@ -352,17 +365,42 @@ class GroupLayout:
 
     # ------------------------------------------------------------------ frames
     def _device_index(self, device: torch.device) -> tuple[torch.Tensor, ...]:
-        return (
-            self.comm_index.to(device),
-            self.comm_anchor.clamp_min(0).to(device),
-            (self.comm_anchor >= 0).to(device),
-            self.comm_sign.to(device),
-        )
+        """``(comm_index, anchor, relative, sign)`` on ``device``, built once per device."""
+        cache = self._index_cache
+        if device not in cache:
+            cache[device] = (
+                self.comm_index.to(device),
+                self.comm_anchor.clamp_min(0).to(device),
+                (self.comm_anchor >= 0).to(device),
+                self.comm_sign.to(device),
+            )
+        return cache[device]
+
+    def comm_features(self, obs: torch.Tensor) -> torch.Tensor:
+        """The communicated features ``[..., C]`` of observations ``[..., F]``, in the observed
+        frame (a view when they are one contiguous range of the observation)."""
+        if self._comm_slice is not None:
+            return obs[..., self._comm_slice]
+        return obs.index_select(-1, self._device_index(obs.device)[0])
+
+    def with_comm(self, obs: torch.Tensor, comm: torch.Tensor) -> torch.Tensor:
+        """A copy of ``obs`` ``[..., F]`` whose communicated features are ``comm`` ``[..., C]``."""
+        if self._comm_slice is None:
+            return obs.index_copy(-1, self._device_index(obs.device)[0], comm.to(obs.dtype))
+        out = obs.clone()
+        out[..., self._comm_slice] = comm
+        return out
+
+    def block_features(self, x: torch.Tensor) -> torch.Tensor:
+        """Per-block values ``[..., K]`` repeated over each block's features ``[..., C]``."""
+        if self._equal_blocks:
+            return x.repeat_interleave(self.blocks[0].size, -1)
+        return x.index_select(-1, self.comm_block.to(x.device))
 
     def to_absolute(self, obs: torch.Tensor) -> torch.Tensor:
         """Communicated vector ``[..., C]`` in absolute coordinates from observations ``[..., F]``."""
-        index, anchor, relative, sign = self._device_index(obs.device)
-        x = obs.index_select(-1, index)
+        _, anchor, relative, sign = self._device_index(obs.device)
+        x = self.comm_features(obs)
         own = obs.index_select(-1, anchor)
         return torch.where(relative, own + sign.to(obs.dtype) * x, x)
 
@@ -372,12 +410,10 @@ class GroupLayout:
         Relative features are expressed against the own position features held by ``obs`` (the
         current ones), so ``from_absolute(to_absolute(o), o) == o``.
         """
-        index, anchor, relative, sign = self._device_index(obs.device)
+        _, anchor, relative, sign = self._device_index(obs.device)
         own = obs.index_select(-1, anchor)
         value = torch.where(relative, sign.to(obs.dtype) * (comm - own), comm)
-        out = obs.clone()
-        out[..., index] = value.to(obs.dtype)
-        return out
+        return self.with_comm(obs, value.to(obs.dtype))
 
     def wrap_difference(self, diff: torch.Tensor) -> torch.Tensor:
         """A difference of communicated vectors ``[..., C]`` with circular features wrapped to
