@@ -31,6 +31,14 @@ action, ``torch.set_num_threads(--threads)``; the machine and its load average a
   and with the GRU hidden size (32, 64, 128, 256, 3 layers, delay 6), with the authors'-style loop
   beside it.
 
+* **f** — the reference's shapes: one environment of mpe2 ``simple_tag`` (3 predators, 6 blocks of
+  2 features), per-block and joint (one stream per receiver) untrained GRU world models of 3 × 128 and
+  3 × 512, fixed delays 6 and 12, exact and propagated roll-outs, against the authors'-style loop of
+  the same GRU size, with each filter's GRU floor, the rest of its cost (ours − floor: the channel, the
+  filter's bookkeeping, the model's head and normalisation) and the bound. *Decision*: the anchor is
+  our re-statement of the authors' loop, not their code (it is leaner than their module: no numpy
+  round trips), so the ratios are conservative.
+
 * **e** — the paper's runtime experiment: on each of the six tasks, one environment with the task's
   shipped world model(s) (``configs/paper/<task>.yaml``), fixed delay 6: ms per control step of the
   channel + GRU–Kalman filter over the bare env step (exact and propagated roll-outs), against the
@@ -42,6 +50,7 @@ Results go to ``outputs/benchmarks/execution_cost.json`` and ``.md`` (``--out``)
     python benchmarks/execution_cost.py --quick         # fewer steps and sizes (~2 min)
     python benchmarks/execution_cost.py --parts a,b --envs 1 1024
     python benchmarks/execution_cost.py --parts e --out outputs/paper/runtime   # the six tasks
+    python benchmarks/execution_cost.py --parts f      # the reference's shapes (~5 min)
 """
 
 from __future__ import annotations
@@ -76,6 +85,7 @@ from torchrl_delay.layouts import get_layout
 from torchrl_delay.world_model import GRUWorldModel, load_world_model
 
 MPE = "mpe/simple_spread_v3"
+TAG = "mpe/simple_tag_v3"
 BALANCE = "vmas/balance"
 ROOT = Path(__file__).resolve().parents[1]
 BALANCE_MODEL = ROOT / "artifacts/world_models/vmas_balance.pt"
@@ -159,11 +169,11 @@ def machine() -> dict:
 
 
 # ----------------------------------------------------------------------------- part a / c
-def mpe_envs(delay: int, model: GRUWorldModel, device: str) -> dict[str, EnvBase]:
-    layout = get_layout(MPE)
+def mpe_envs(delay: int, model: GRUWorldModel, device: str, task: str = MPE) -> dict[str, EnvBase]:
+    layout = get_layout(task)
 
     def base():
-        return make_env(MPE, seed=0, max_steps=10_000, device=device)
+        return make_env(task, seed=0, max_steps=10_000, device=device)
 
     return {
         "bare": base(),
@@ -181,17 +191,29 @@ def mpe_envs(delay: int, model: GRUWorldModel, device: str) -> dict[str, EnvBase
     }
 
 
-def gru_model(block_sizes, hidden: int, layers: int) -> GRUWorldModel:
-    model = GRUWorldModel(block_sizes=block_sizes, hidden_size=hidden, num_layers=layers).eval()
+def gru_model(block_sizes, hidden: int, layers: int, joint: bool = False) -> GRUWorldModel:
+    model = GRUWorldModel(
+        block_sizes=block_sizes, hidden_size=hidden, num_layers=layers, joint=joint
+    ).eval()
     model.q.fill_(1e-3)  # any Q: the cost does not depend on it
     return model
 
 
-def mpe_case(delay: int, hidden: int, layers: int, steps: int, repeats: int, device: str) -> dict:
-    """One MPE-sized comparison: authors' loop vs channel (+ GRU filter) over the bare env step."""
-    g = get_layout(MPE)["agent"]
+def mpe_case(
+    delay: int,
+    hidden: int,
+    layers: int,
+    steps: int,
+    repeats: int,
+    device: str,
+    task: str = MPE,
+    joint: bool = False,
+) -> dict:
+    """One MPE-sized comparison: authors' loop vs channel (+ GRU filter) over the bare env step
+    (the first group of ``task``'s layout; ``joint``: one stream per receiver)."""
+    g = get_layout(task).groups[0]
     torch.manual_seed(0)
-    envs = mpe_envs(delay, gru_model(g.block_sizes, hidden, layers), device)
+    envs = mpe_envs(delay, gru_model(g.block_sizes, hidden, layers, joint), device, task)
     authors = AuthorsStyleFilter(g.n_agents, g.obs_dim, hidden=hidden, layers=layers, delay=delay)
     packets = [torch.randn(g.obs_dim) for _ in range(g.n_agents)]
     fns = {name: env_stepper(env) for name, env in envs.items()}
@@ -209,8 +231,8 @@ def mpe_case(delay: int, hidden: int, layers: int, steps: int, repeats: int, dev
     for name in traces:
         envs[name].transform[-1].trace_model_batches = None
     # the compute floor: the same GRU steps on the same streams as bare nn.GRUCell layers
-    model = envs["channel+gru"].transform[-1].model_of(get_layout(MPE)["agent"])
-    s_all = g.n_agents * g.n_blocks
+    model = envs["channel+gru"].transform[-1].model_of(g)
+    s_all = g.n_agents * model.k
     floor = {
         name: bare_cell_floor(model, trace, s_all, 3) / (steps * repeats)
         for name, trace in traces.items()
@@ -222,6 +244,8 @@ def mpe_case(delay: int, hidden: int, layers: int, steps: int, repeats: int, dev
     ours = ms["channel+gru"] - ms["bare"]
     prop = ms["channel+gru_prop"] - ms["bare"]
     return {
+        "task": task,
+        "joint": joint,
         "delay": delay,
         "max_delay": delay,
         "hidden": hidden,
@@ -507,6 +531,34 @@ def markdown(res: dict) -> str:
                 f"{r.get('channel_gru_prop_ms', float('nan')):.3f} | "
                 f"{r.get('ratio_authors_over_prop', float('nan')):.1f}x |"
             )
+    if "f" in res:
+        lines += [
+            "",
+            "## f. The reference's shapes: 1 env of mpe/simple_tag_v3 (3 predators, 6 blocks of 2), "
+            "ms per control step",
+            "",
+            "Ours = channel + GRU filter over the bare env step (the channel included); ratio = "
+            "authors' loop / ours; GRU floor = the filter's own model calls replayed as bare "
+            "`nn.GRUCell` layers; rest = ours - GRU floor (channel, filter bookkeeping, head and "
+            "normalisation); bound = authors' loop / (channel + GRU floor).",
+            "",
+            "| streams | GRU | delay | authors' loop | exact | ratio | GRU floor | rest | bound | "
+            "propagated | ratio | GRU floor | rest | bound |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in res["f"]:
+            lines.append(
+                f"| {'joint' if r['joint'] else 'per-block'} | {r['layers']} x {r['hidden']} | "
+                f"{r['delay']} | {r['authors_ms']:.2f} | {r['channel_gru_ms']:.2f} | "
+                f"{r['ratio_authors_over_ours']:.1f}x | {r['gru_floor_ms']:.2f} | "
+                f"{r['channel_gru_ms'] - r['gru_floor_ms']:.2f} | "
+                f"{r['bound_authors_over_ours']:.1f}x | {r['channel_gru_prop_ms']:.2f} | "
+                f"{r['ratio_authors_over_prop']:.1f}x | {r['gru_prop_floor_ms']:.2f} | "
+                f"{r['channel_gru_prop_ms'] - r['gru_prop_floor_ms']:.2f} | "
+                f"{r['bound_authors_over_prop']:.1f}x |"
+            )
+        ch = statistics.median(r["channel_ms"] for r in res["f"])
+        lines += ["", f"The channel alone: {ch:.2f} ms per control step (median over the rows)."]
     if "e" in res:
         lines += [
             "",
@@ -532,7 +584,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--parts", default="a,b,c", help="comma-separated subset of a,b,c,e")
+    parser.add_argument("--parts", default="a,b,c", help="comma-separated subset of a,b,c,e,f")
     parser.add_argument("--quick", action="store_true", help="fewer steps, repeats and sizes")
     parser.add_argument("--envs", type=int, nargs="+", default=None, help="part b batch sizes")
     parser.add_argument("--steps", type=int, default=None, help="steps per repeat (part a, c)")
@@ -608,6 +660,25 @@ def main() -> None:
                     f"ours {r['channel_gru_ms']:.3f} ms | ratio {r['ratio_authors_over_ours']:.1f}x | "
                     f"propagated {r['channel_gru_prop_ms']:.3f} ms ({r['ratio_authors_over_prop']:.1f}x)"
                 )
+        if "f" in parts:
+            res["f"] = []
+            cases = (
+                [(128, 6), (512, 6), (512, 12)]
+                if quick
+                else [(128, 6), (128, 12), (512, 6), (512, 12)]
+            )
+            for joint in (False, True):
+                for h, d in cases:
+                    r = mpe_case(d, h, 3, max(20, steps // 4), repeats, args.device, TAG, joint)
+                    res["f"].append(r)
+                    print(
+                        f"[f] {'joint' if joint else 'per-block'} 3 x {h}, delay {d}: authors "
+                        f"{r['authors_ms']:.2f} ms | exact {r['channel_gru_ms']:.2f} ms "
+                        f"({r['ratio_authors_over_ours']:.1f}x, bound "
+                        f"{r['bound_authors_over_ours']:.1f}x) | propagated "
+                        f"{r['channel_gru_prop_ms']:.2f} ms ({r['ratio_authors_over_prop']:.1f}x, "
+                        f"bound {r['bound_authors_over_prop']:.1f}x)"
+                    )
         if "e" in parts:
             res["e"] = []
             for cfg in sorted((ROOT / "configs/paper").glob("*.yaml")):

@@ -216,6 +216,11 @@ def test_benchmark_functions_run_untimed(tmp_path):
             "bound_authors_over_prop",
         )
         assert all(math.isfinite(a[k]) for k in keys)  # values are timings: not asserted
+        f = mod.mpe_case(
+            2, hidden=8, layers=1, steps=2, repeats=1, device="cpu", task=mod.TAG, joint=True
+        )
+        # a joint stream per predator: 2 GRU steps per stream at delay 2, on 3 streams
+        assert f["model_steps_per_stream"] == 2.0 and f["task"] == mod.TAG and f["joint"]
         e = mod.task_runtime(ROOT / "configs/paper/vmas_balance.yaml", 2, 1, "cpu")
         assert (e["task"], e["streams"], e["gru"]) == ("vmas/balance", 6, "1 x 64")
     text = mod.markdown(
@@ -223,9 +228,11 @@ def test_benchmark_functions_run_untimed(tmp_path):
             "machine": mod.machine(),
             "a": a,
             "e": [e],
+            "f": [f],
             "b": {"rows": [row], "steps_envs": 2, "steps_per_stream": sp},
         }
     )
     assert (
         "VMAS balance" in text and "GRU floor" in text and "| vmas/balance | 6 | 1 x 64 |" in text
     )
+    assert "| joint | 1 x 8 | 2 |" in text  # the reference's shapes (part f)
