@@ -7,8 +7,8 @@
 # their running mean and std, epsilon 1 -> 0.05 over 50k frames, 5000-episode replay, batches of
 # 32 episodes, one gradient step per 8 collected episodes (32 envs, 4 steps per iteration) and hard
 # target updates every 200 episodes (25 gradient steps); no reward shaping. 32 envs x 25 steps =
-# 800 frames per iteration. RDC trains 5M frames; results/policies/qmix_diagnosis.md has this run's
-# curve so far.
+# 800 frames per iteration, 5.05M frames as RDC's run; results/policies/qmix_diagnosis.md has the
+# curve.
 # Train: torchrl-delay-train-policy --config configs/qmix_rnn_mpe_simple_tag_v3_pretrained_prey.yaml
 # Resume: the same with --resume (and the same --out)
 # the task the policy acts in, one of torchrl_delay.envs.TASKS
@@ -32,7 +32,7 @@ seed: 0
 # batched training envs the collector steps together
 num_envs: 32
 # env frames (steps x envs) of the run, resumed runs included
-total_frames: 2000000
+total_frames: 5050000
 # iterations between deterministic model-selection evaluations
 eval_every: 10
 # episodes of each model-selection evaluation (seed eval_seed)

@@ -2,13 +2,14 @@
 # (artifacts/policies/qmix_rnn_mpe_simple_spread_v3.pt: -33.9 on RDC's scale, RDC's QMIX -33.1;
 # results/policies/qmix_diagnosis.md), with the joint receiver world model of that policy's
 # delay-free roll-outs (configs/world_model/mpe_simple_spread_v3_qmix_rnn_joint.yaml), the filter's
-# defaults (R from the channel, the best model per block), 8 seeds x 50 episodes:
+# defaults (R from the channel, the best model per block), 8 seeds x 160 episodes (RDC's test size,
+# 1280 episodes per setting):
 # torchrl-delay-paper --task-config configs/paper/mpe_simple_spread_v3_qmix_rnn.yaml
 task: mpe/simple_spread_v3
 run: mpe_simple_spread_v3_qmix_rnn
 policy: artifacts/policies/qmix_rnn_mpe_simple_spread_v3.pt
 world_model: artifacts/world_models/mpe_simple_spread_v3_qmix_rnn_joint.pt
 seeds: [0, 1, 2, 3, 4, 5, 6, 7]
-episodes: 50
+episodes: 160
 max_steps: 25
 gamma_kinematic: 0.5

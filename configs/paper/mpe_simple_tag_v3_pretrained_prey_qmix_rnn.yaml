@@ -1,9 +1,10 @@
 # The plug-in filter in front of the recurrent QMIX Tag predators of RDC's recipe
-# (artifacts/policies/qmix_rnn_mpe_simple_tag_v3_pretrained_prey.pt: 200.5 on RDC's scale against
+# (artifacts/policies/qmix_rnn_mpe_simple_tag_v3_pretrained_prey.pt: 218.0 on RDC's scale against
 # EPyMARL's pretrained prey, RDC's QMIX 213.4; results/policies/qmix_diagnosis.md), with the joint
 # receiver world model of that policy's delay-free roll-outs
 # (configs/world_model/mpe_simple_tag_v3_pretrained_prey_qmix_rnn_joint.yaml), the filter's
-# defaults (R from the channel, the best model per block), 8 seeds x 50 episodes:
+# defaults (R from the channel, the best model per block), 8 seeds x 160 episodes (RDC's test size,
+# 1280 episodes per setting):
 # torchrl-delay-paper --task-config configs/paper/mpe_simple_tag_v3_pretrained_prey_qmix_rnn.yaml
 # the task's env with the pretrained prey, and Tag's layout
 task: null
@@ -13,6 +14,6 @@ run: mpe_simple_tag_v3_pretrained_prey_qmix_rnn
 policy: artifacts/policies/qmix_rnn_mpe_simple_tag_v3_pretrained_prey.pt
 world_model: artifacts/world_models/mpe_simple_tag_v3_pretrained_prey_qmix_rnn_joint.pt
 seeds: [0, 1, 2, 3, 4, 5, 6, 7]
-episodes: 50
+episodes: 160
 max_steps: 25
 gamma_kinematic: 0.5

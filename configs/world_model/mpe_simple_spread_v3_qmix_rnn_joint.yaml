@@ -50,9 +50,9 @@ train:
   # collected with joint=True); see torchrl_delay.world_model.model
   joint: true
   # maximum number of epochs
-  epochs: 15
+  epochs: 80
   # batches per epoch; null: as many as cover the training transitions once
-  steps_per_epoch: null
+  steps_per_epoch: 500
   # steps of each sub-trajectory of a batch
   slice_len: 20
   # sub-trajectories per batch
@@ -66,7 +66,7 @@ train:
   # share of env-level episodes held out for validation
   val_fraction: 0.2
   # early stopping: epochs without a relative improvement of min_delta
-  patience: 5
+  patience: 80
   # relative improvement of the selection metric that counts
   min_delta: 0.001
   # if > 0, each slice's last open_loop_steps steps are also rolled out open-loop and their error
