@@ -312,3 +312,24 @@ def test_more_bad_configurations_are_rejected_with_their_reason():
         DelayChannel(LAYOUT, "fixed 3")
     with pytest.raises(RuntimeError, match="only runs inside an env"):
         DelayChannel(LAYOUT, FixedDelay(1))(CountingMarlEnv().reset())
+
+
+def test_stream_random_draws_depend_on_their_index_only_and_any_number_fits():
+    from torchrl_delay.channel import StreamRandom
+
+    def fresh():
+        rng = StreamRandom(7, 3, torch.device("cpu"))
+        rng.new_episode(torch.ones(3, dtype=torch.bool))
+        rng.begin(torch.tensor([1, 2, 3]))
+        return rng
+
+    a, b = fresh(), fresh()
+    draws = [a.rand((3, 2)) for _ in range(300)]  # hundreds of draws in one step
+    assert all(((d >= 0) & (d < 1)).all() for d in draws)
+    assert torch.equal(draws[0], b.rand((3, 2))) and torch.equal(draws[1], b.rand((3, 2)))
+    assert not torch.equal(draws[0], draws[1]) and not torch.equal(draws[-1], draws[-2])
+    # a new episode changes the draws of the same step
+    a.new_episode(torch.tensor([True, False, False]))
+    a.begin(torch.tensor([1, 2, 3]))
+    again = a.rand((3, 2))
+    assert not torch.equal(again[0], draws[0][0]) and torch.equal(again[1:], draws[0][1:])

@@ -119,7 +119,8 @@ class StreamRandom:
         if inner >= 1 << 24:
             raise ValueError(f"a per-env draw holds at most 2**24 values per env, got {inner}.")
         # element counter: (draw number, element index) -> one distinct 32-bit Weyl offset
-        counter = self._counter(inner) + ((self._draw << 24) + 1) * _GOLDEN
+        # (only the low 32 bits count: reduced first, so any number of draws per step fits int64)
+        counter = self._counter(inner) + ((((self._draw << 24) + 1) * _GOLDEN) & _M32)
         self._draw += 1
         return _mix((self._key.view(-1, 1) + counter) & _M32).view(shape)
 
