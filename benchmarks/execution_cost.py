@@ -78,7 +78,7 @@ from torchrl_delay.channel import (
     GilbertElliottLoss,
     UniformDelay,
 )
-from torchrl_delay.envs import make_env
+from torchrl_delay.envs import make_env, resolve_env_factory, resolve_layout
 from torchrl_delay.experiments.runner import _load_world_models
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic
 from torchrl_delay.layouts import get_layout
@@ -276,12 +276,16 @@ def task_runtime(task_config: Path, steps: int, repeats: int, device: str) -> di
     """ms per control step of channel + GRU–Kalman (exact, propagated) over the bare step, delay 6."""
     with open(task_config) as f:
         cfg = yaml.safe_load(f)
-    task, layout = cfg["task"], get_layout(cfg["task"])
+    # a registered task, or your own env (task: null, env, layout) as the runner reads them
+    task = cfg.get("task")
+    layout = resolve_layout(cfg.get("layout") or task)
+    factory = resolve_env_factory(cfg.get("env") or task)
     model = _load_world_models(cfg["world_model"], task, layout)
     models = model if isinstance(model, dict) else {g.group: model for g in layout.groups}
+    task = task or layout.task or cfg.get("layout")
 
     def env(rollout=None):
-        base = make_env(task, seed=0, max_steps=10_000, device=device)
+        base = factory(num_envs=1, seed=0, max_steps=10_000).to(device)
         if rollout is None:
             return base
         return TransformedEnv(

@@ -223,6 +223,9 @@ def test_benchmark_functions_run_untimed(tmp_path):
         assert f["model_steps_per_stream"] == 2.0 and f["task"] == mod.TAG and f["joint"]
         e = mod.task_runtime(ROOT / "configs/paper/vmas_balance.yaml", 2, 1, "cpu")
         assert (e["task"], e["streams"], e["gru"]) == ("vmas/balance", 6, "1 x 64")
+        # a config of your own env (task: null, env, layout), as the pretrained-prey runs are
+        own = ROOT / "configs/paper/mpe_simple_tag_v3_pretrained_prey_qmix_rnn.yaml"
+        assert mod.task_runtime(own, 2, 1, "cpu")["streams"] == 18
     text = mod.markdown(
         {
             "machine": mod.machine(),
