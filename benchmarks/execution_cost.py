@@ -282,7 +282,7 @@ def task_runtime(task_config: Path, steps: int, repeats: int, device: str) -> di
     factory = resolve_env_factory(cfg.get("env") or task)
     model = _load_world_models(cfg["world_model"], task, layout)
     models = model if isinstance(model, dict) else {g.group: model for g in layout.groups}
-    task = task or layout.task or cfg.get("layout")
+    task = task or layout.task
 
     def env(rollout=None):
         base = factory(num_envs=1, seed=0, max_steps=10_000).to(device)

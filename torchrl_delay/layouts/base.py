@@ -320,7 +320,8 @@ class GroupLayout:
         object.__setattr__(
             self, "_comm_slice", slice(lo, lo + len(comm_index)) if contiguous else None
         )
-        object.__setattr__(self, "_equal_blocks", len({b.size for b in self.blocks}) == 1)
+        sizes = {b.size for b in self.blocks}
+        object.__setattr__(self, "_common_block_size", sizes.pop() if len(sizes) == 1 else None)
         object.__setattr__(self, "_index_cache", {})
 
     # ------------------------------------------------------------------ description
@@ -353,7 +354,7 @@ class GroupLayout:
     @property
     def common_block_size(self) -> int | None:
         """The size every block has, or ``None`` when the sizes differ (or there is no block)."""
-        return self.blocks[0].size if self._equal_blocks else None
+        return self._common_block_size
 
     @property
     def local_index(self) -> torch.Tensor:
@@ -393,8 +394,8 @@ class GroupLayout:
 
     def block_features(self, x: torch.Tensor) -> torch.Tensor:
         """Per-block values ``[..., K]`` repeated over each block's features ``[..., C]``."""
-        if self._equal_blocks:
-            return x.repeat_interleave(self.blocks[0].size, -1)
+        if self._common_block_size is not None:
+            return x.repeat_interleave(self._common_block_size, -1)
         return x.index_select(-1, self.comm_block.to(x.device))
 
     def to_absolute(self, obs: torch.Tensor) -> torch.Tensor:
