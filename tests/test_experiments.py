@@ -403,6 +403,75 @@ def test_runner_horizon_zero_and_full_bracket_the_horizons(tmp_path):
     assert (tmp_path / "table.md").read_text() == table
 
 
+def _write_run(folder, config: dict, rows: list[dict]) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "settings.json").write_text(json.dumps(config))
+    with open(folder / "results.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def test_runner_table_shows_rdc_scale_and_published_figures_on_mpe(tmp_path):
+    """MPE tables give every return on RDC's scale (3 x ours) and RDC's published figures beside
+    each setting RDC publishes; other tasks' tables have neither."""
+    config = {
+        "task": None,
+        "run": "tag_other_prey",
+        "env": "my_envs:make_tag",
+        "layout": "mpe/simple_tag_v3",  # the reference is found through the layout
+        "policy": "p.pt",
+        "methods": ["undelayed", "stale", "gru_kalman"],
+        "settings": ["fixed:5", "fixed:6", "rdc:3:9"],
+        "seeds": [0, 1],
+        "episodes": 4,
+        "max_steps": 25,
+    }
+    rows = []
+    for seed, shift in ((0, 0.0), (1, 2.0)):
+        rows.append(("undelayed", "none", seed, 70.0 + shift))
+        for setting, stale, kalman in (
+            ("fixed:5", 30.0, 50.0),
+            ("fixed:6", 28.0, 48.0),
+            ("rdc:3:9", 33.0, 60.0),
+        ):
+            rows += [
+                ("stale", setting, seed, stale + shift),
+                ("gru_kalman", setting, seed, kalman + shift),
+            ]
+    rows = [
+        {
+            "task": "tag_other_prey",
+            "method": m,
+            "setting": s,
+            "seed": seed,
+            "mean_return": r,
+            "std_return": 1.0,
+            "episodes": 4,
+        }
+        for m, s, seed, r in rows
+    ]
+    _write_run(tmp_path / "tag", config, rows)
+    runner.rewrite_outputs(tmp_path / "tag")
+    table = (tmp_path / "tag" / "table.md").read_text()
+    assert "undelayed (ceiling): 71.00 ± 1.41 (213.0)" in table
+    assert "| RDC oracle | RDC best | ρ RDC |" in table
+    rdc6 = (182.9 - 84.5) / (213.4 - 84.5)
+    rho6 = (49.0 - 29.0) / (71.0 - 29.0)
+    assert (
+        f"| fixed:6 | 29.00 ± 1.41 (87.0) | 49.00 ± 1.41 (147.0) | {rho6:.2f} | 84.50 | 182.90 | "
+        f"{rdc6:.2f} |" in table
+    )
+    assert "| rdc:3:9 | 34.00 ± 1.41 (102.0) |" in table and "| 92.30 | 189.20 | 0.80 |" in table
+    assert "| – | – | – |" in table  # fixed:5: RDC publishes no figure
+    # the same run on a task without a published reference: neither the scale nor the columns
+    _write_run(tmp_path / "balance", {**config, "layout": "vmas/balance"}, rows)
+    runner.rewrite_outputs(tmp_path / "balance")
+    table = (tmp_path / "balance" / "table.md").read_text()
+    assert "RDC" not in table and "(213.0)" not in table
+    assert "| fixed:6 | 29.00 ± 1.41 | 49.00 ± 1.41 |" in table
+
+
 def test_horizon_table_gives_rho_per_horizon_and_rdc_beside(tmp_path):
     from torchrl_delay.experiments.sweeps import HORIZONS, default_experiments, horizon_table
 

@@ -92,6 +92,7 @@ from torchrl_delay.experiments.config import (
     experiment_label,
     filter_kwargs,
 )
+from torchrl_delay.experiments.published import published_reference
 from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_method, parse_setting
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, ZeroOrderHold, one_step_error
 from torchrl_delay.filtering.models import action_classes, known_inputs_of
@@ -871,6 +872,12 @@ def _write_tables(config, rows, out_dir, elapsed, echo: bool = True) -> None:
         by_seed.setdefault((r["method"], r["setting"]), {})[r["seed"]] = r["mean_return"]
     methods = [m for m in config["methods"] if m != "undelayed"]
     undelayed = summary.get(("undelayed", "none"))
+    ref = published_reference(config)
+
+    def cell(mean: float, se: float) -> str:  # ours, and on the reference's scale beside it
+        text = f"{mean:.2f} ± {se:.2f}"
+        return text if ref is None else f"{text} ({ref.return_scale * mean:.1f})"
+
     lines = [
         f"**{experiment_label(config)}**: {len(config['seeds'])} seeds x {config['episodes']} episodes, "
         f"{config['max_steps']} steps; policy `{config['policy']}` ({elapsed:.0f} s)",
@@ -878,18 +885,30 @@ def _write_tables(config, rows, out_dir, elapsed, echo: bool = True) -> None:
     ]
     if undelayed is not None:
         lines += [
-            f"undelayed (ceiling): {undelayed[0]:.2f} ± {undelayed[1]:.2f}; ρ is nan where the delay's cost "
+            f"undelayed (ceiling): {cell(*undelayed[:2])}; ρ is nan where the delay's cost "
             "is within two standard errors of its paired (per-seed) mean",
+            "",
+        ]
+    if ref is not None:
+        lines += [
+            f"In parentheses: the return on {ref.label}'s scale ({ref.return_scale:g} × ours: "
+            f"{ref.label} sums the team reward over the agents, this project averages it). "
+            f"{ref.label}'s published returns on its scale (delay-free {ref.undelayed:g}) are in the "
+            f"last columns: trained without delay and tested with it (oracle), its best method "
+            f"({ref.best_method}), and its ρ from them; – where it publishes none "
+            "(torchrl_delay.experiments.published).",
             "",
         ]
     header = "| setting | " + " | ".join(methods) + " |"
     if undelayed is not None and "stale" in methods:
         comp = [m for m in methods if m != "stale"]
         header += " " + " | ".join(f"ρ {m}" for m in comp) + " |"
+    if ref is not None:
+        header += f" {ref.label} oracle | {ref.label} best | ρ {ref.label} |"
     lines += [header, "|" + "---|" * (header.count("|") - 1)]
     for s in config["settings"]:
         name = parse_setting(s).name
-        cells = [f"{summary[(m, name)][0]:.2f} ± {summary[(m, name)][1]:.2f}" for m in methods]
+        cells = [cell(*summary[(m, name)][:2]) for m in methods]
         line = f"| {name} | " + " | ".join(cells) + " |"
         if undelayed is not None and "stale" in methods:
             stale = summary[("stale", name)][0]
@@ -903,6 +922,10 @@ def _write_tables(config, rows, out_dir, elapsed, echo: bool = True) -> None:
                 )
                 + " |"
             )
+        if ref is not None:
+            published = [ref.stale.get(name, math.nan), ref.best.get(name, math.nan)]
+            published.append(ref.recovery(name))
+            line += " " + " | ".join("–" if math.isnan(v) else f"{v:.2f}" for v in published) + " |"
         lines.append(line)
     text = "\n".join(lines)
     if echo:

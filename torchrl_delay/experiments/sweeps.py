@@ -24,8 +24,9 @@ experiment             settings                                                 
 ``d_horizon``'s "window" is the filter's prediction horizon (``BeliefFilter(horizon=h)``: at most ``h``
 steps extrapolated past the newest packet), the execution-time counterpart of RDC's history window
 ``k`` (how many past delayed observations its compensator reads); :func:`horizon_table` shows ρ per
-``h`` with RDC's published ρ (its window ``k = 9``) beside. :data:`PAPER_SCOPE` names the experiments
-the paper ran on a subset of tasks only (``d_horizon``: MPE).
+``h`` with RDC's published ρ (its window ``k = 9``; :mod:`~torchrl_delay.experiments.published`)
+beside. :data:`PAPER_SCOPE` names the experiments the paper ran on a subset of tasks only
+(``d_horizon``: MPE).
 
 Outputs go to ``<out_root>/<run>/<experiment>/`` (the runner's CSV, JSON, Markdown, PNG), ``<run>`` the
 task config's ``run`` (a second policy on the same task, e.g. ``mpe_simple_tag_v3_chase``) or the task
@@ -62,12 +63,12 @@ from pathlib import Path
 
 from torchrl_delay.config import config_to_dict, load_config
 from torchrl_delay.experiments.config import ExperimentConfig, experiment_label
+from torchrl_delay.experiments.published import PublishedReference, published_reference
 
 __all__ = [
     "EXPERIMENTS",
     "HORIZONS",
     "PAPER_SCOPE",
-    "RDC_MPE",
     "default_experiments",
     "experiment_config",
     "horizon_table",
@@ -114,21 +115,6 @@ EXPERIMENTS["e_action_delay"] = {
 #: Experiments run on some tasks only (task-name prefixes; none: only when asked for); the others
 #: run on every task.
 PAPER_SCOPE: dict[str, tuple[str, ...]] = {"d_horizon": ("mpe/",), "e_action_delay": ()}
-
-#: RDC's published MPE returns (FT-QMIX, from the RDC paper): undelayed, delay-unaware ("Oracle")
-#: and best compensator (Echo+DR+H+KD, history window k = 9) at fixed delays 6 and 12.
-RDC_MPE: dict[str, dict] = {
-    "mpe/simple_tag_v3": {
-        "undelayed": 213.4,
-        "stale": {6: 84.5, 12: 66.1},
-        "best": {6: 182.9, 12: 160.5},
-    },
-    "mpe/simple_spread_v3": {
-        "undelayed": -33.1,
-        "stale": {6: -48.8, 12: -67.2},
-        "best": {6: -32.3, 12: -33.2},
-    },
-}
 
 
 def default_experiments(task: str | None) -> list[str]:
@@ -219,19 +205,17 @@ def _scale(path: Path) -> str:
         return "?"
 
 
-def _task_of(rows: list[dict], path: Path) -> str:
-    """The task a results folder's published references are looked up by: its task, or for a
-    user's env (a label as task) the registered layout it ran with (``settings.json``), e.g. Tag
-    with another prey (``torchrl_delay.envs.prey:make_tag_env``) is compared with Tag's numbers."""
+def _reference(rows: list[dict], path: Path) -> PublishedReference | None:
+    """The published reference of a results folder: by its task, or for a user's env (a label as
+    task) by the registered layout it ran with (``settings.json``), e.g. Tag with another prey
+    (``torchrl_delay.envs.prey:make_tag_env``) is compared with Tag's figures."""
     task = rows[0]["task"] if rows else path.parts[-3]
-    if task in RDC_MPE:
-        return task
     try:
         with open(path.parent / "settings.json") as f:
             layout = json.load(f).get("layout")
     except (OSError, ValueError):
-        return task
-    return layout if isinstance(layout, str) and layout in RDC_MPE else task
+        layout = None
+    return published_reference({"task": task, "layout": layout})
 
 
 def _fmt(x: float) -> str:
@@ -271,14 +255,6 @@ def summary_table(out_root: str) -> str:
     return "\n".join(lines)
 
 
-def _rdc_recovery(task: str, d: int) -> float:
-    ref = RDC_MPE.get(task)
-    if ref is None:
-        return math.nan
-    stale = ref["stale"][d]
-    return (ref["best"][d] - stale) / (ref["undelayed"] - stale)
-
-
 def horizon_table(out_root: str) -> str:
     """Markdown: per MPE task and delay, ρ of GRU–Kalman at each prediction horizon (``d_horizon``),
     with RDC's published ρ (window k = 9) beside."""
@@ -298,6 +274,7 @@ def horizon_table(out_root: str) -> str:
                 )
                 for h in HORIZONS
             ]
-            rdc = _fmt(_rdc_recovery(_task_of(rows, path), d))
+            ref = _reference(rows, path)
+            rdc = _fmt(ref.recovery(f"fixed:{d}") if ref is not None else math.nan)
             lines.append(f"| {task} | {d} | " + " | ".join(cells) + f" | {rdc} |")
     return "\n".join(lines)
