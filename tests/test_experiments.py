@@ -350,6 +350,18 @@ def test_paper_sweep_summary_recovery_ratios(tmp_path):
         f"| t/x | ? | {rho['gru_kalman'][6]:.2f} / {rho['gru_kalman'][12]:.2f} / {mean:.2f} |"
         in table
     )
+    assert table.splitlines()[2].endswith("| – |")  # no published figures for this task
+    # an MPE task's row ends with RDC's ρ from its published returns
+    for r in rows:
+        r["task"] = "mpe/simple_spread_v3"
+    (tmp_path / "t_x").rename(tmp_path / "mpe_simple_spread_v3")
+    with open(tmp_path / "mpe_simple_spread_v3" / "a_fixed_delay" / "results.csv", "w") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    rdc6, rdc12 = (-32.3 + 48.8) / (-33.1 + 48.8), (-33.2 + 67.2) / (-33.1 + 67.2)
+    last = summary_table(str(tmp_path)).splitlines()[2]
+    assert last.endswith(f"| RDC {rdc6:.2f} / {rdc12:.2f} |")
     own = "examples.gym_single_agent:make_env"  # a label task is one of your own env
     task_config = ExperimentConfig(
         task="t/x", env=own, layout=own, policy=own, world_model="wm.pt", seeds=[0]

@@ -223,7 +223,9 @@ def _fmt(x: float) -> str:
 
 
 def summary_table(out_root: str) -> str:
-    """Markdown: per task, ρ at delays 6 / 12 and mean ρ over delays 2..12, for the three methods."""
+    """Markdown: per task, ρ at delays 6 / 12 and mean ρ over delays 2..12, for the three methods,
+    and a published method's ρ at delays 6 / 12 where one exists for the task
+    (:mod:`~torchrl_delay.experiments.published`; RDC on MPE)."""
     methods = [
         ("gru_kalman", "GRU–Kalman"),
         ("kinematic", "damped kinematic"),
@@ -232,9 +234,9 @@ def summary_table(out_root: str) -> str:
     head = (
         "| task | seeds × episodes | "
         + " | ".join(f"ρ {n} d=6 / d=12 / mean 2..12" for _, n in methods)
-        + " |"
+        + " | published ρ d=6 / d=12 |"
     )
-    lines = [head, "|---|---|" + "---|" * len(methods)]
+    lines = [head, "|---|---|" + "---|" * (len(methods) + 1)]
     for path in sorted(Path(out_root).glob("*/a_fixed_delay/results.csv")):
         rows = _rows(path)
         rho = recovery_by_delay(rows)
@@ -251,6 +253,12 @@ def summary_table(out_root: str) -> str:
                 f"{_fmt(r.get(6, math.nan))} / {_fmt(r.get(12, math.nan))} / "
                 f"{_fmt(statistics.fmean(mean) if mean else math.nan)}"
             )
+        ref = _reference(rows, path)
+        cells.append(
+            "–"
+            if ref is None
+            else f"{ref.label} {_fmt(ref.recovery('fixed:6'))} / {_fmt(ref.recovery('fixed:12'))}"
+        )
         lines.append(f"| {task} | {_scale(path)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
