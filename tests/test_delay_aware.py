@@ -89,10 +89,25 @@ def test_training_transforms_randomise_the_delay():
     assert len(ages.unique()) > 2  # random, not a fixed delay
 
 
+def test_training_transforms_draw_rdc_delays():
+    """``draws: rdc`` trains on RDC's draws (one age per receiver and block each step, at most one
+    more than the last): ages stay in [low, high] and sit lower than with per-packet uniform draws,
+    whose FIFO order holds newer packets behind older ones."""
+    means = {}
+    for draws in ("uniform", "rdc"):
+        cfg = DelayTrainingConfig(delay=[3, 9], draws=draws)
+        env = _env(SPREAD, training_transforms(cfg, SPREAD, ["agent"]), num_envs=8)
+        ages = env.rollout(24)["next", "agent", "block_age"][:, 10:]  # one episode, past warm-up
+        assert ages.min() >= 3 and ages.max() <= 9 and len(ages.unique()) > 2
+        means[draws] = ages.float().mean().item()
+    assert means["rdc"] < means["uniform"] - 1.0, means
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [
         ({"delay": [5, 2]}, "0 <= low <= high"),
+        ({"draws": "poisson"}, "draws"),
         ({"delay": [1.5, 2]}, "integer"),
         ({"delay": [3]}, r"\[low, high\]"),
         ({"history": 0}, "history"),

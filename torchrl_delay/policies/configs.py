@@ -172,6 +172,12 @@ class DelayTrainingConfig:
         default_factory=lambda: [0, 12],
         help="[low, high]: the training channel's per-packet delay, uniform on low..high steps",
     )
+    draws: Literal["uniform", "rdc"] = option(
+        "uniform",
+        help="how the delay is drawn on [low, high]: uniform (each packet its own delay, "
+        "torchrl_delay.channel.UniformDelay) or rdc (RDC's draws: a receiver-side age per receiver "
+        "and block each step, growing by at most 1, RDCUniformDelay; RDC trains on rdc [3, 9])",
+    )
     history: int = option(
         1, help="delayed observations the policy reads (1: the current delayed view only)"
     )

@@ -54,7 +54,7 @@ from torchrl.envs.transforms import (
     Transform,
 )
 
-from torchrl_delay.channel import DelayChannel, UniformDelay
+from torchrl_delay.channel import DelayChannel, RDCUniformDelay, UniformDelay
 from torchrl_delay.layouts import get_layout
 from torchrl_delay.policies.configs import DelayTrainingConfig
 from torchrl_delay.policies.inputs import policy_input_transforms
@@ -121,14 +121,16 @@ def training_transforms(
     config: DelayTrainingConfig, task, groups: Sequence[str]
 ) -> list[Transform]:
     """The training env's transforms: the randomised :class:`~torchrl_delay.channel.DelayChannel`
-    (uniform per-packet delay on ``config.delay``, no loss), then :func:`input_transforms`.
+    (a delay on ``config.delay`` drawn as ``config.draws`` says, no loss), then
+    :func:`input_transforms`.
 
     The env holding them must be seeded with ``env.set_seed`` of a
     :class:`~torchrl_delay.seeding.SeededTransformedEnv` (the channel's random streams).
     """
     layout = get_layout(task) if isinstance(task, str) else task
     low, high = config.delay
-    channel = DelayChannel(layout, UniformDelay(low, high), emit_packets=False)
+    delay = (RDCUniformDelay if config.draws == "rdc" else UniformDelay)(low, high)
+    channel = DelayChannel(layout, delay, emit_packets=False)
     return [channel, *input_transforms(config, layout, groups)]
 
 
