@@ -259,6 +259,33 @@ def test_distillation_pulls_the_student_to_the_teacher(tmp_path):
     assert err(kd["policy"]) < 0.5 * err(no["policy"])
 
 
+def test_a_recurrent_teacher_reads_each_episode_as_it_acts():
+    """A recurrent teacher (the shipped recurrent QMIX) is stepped along the batch's time axis from
+    a zero state at every episode start: its targets equal the Q values it computed acting in the
+    env, episodes ending inside the rows included; load_teacher accepts it."""
+    from torchrl_delay.policies.delay_aware import teacher_targets
+
+    rnn = str(ROOT / "artifacts/policies/qmix_rnn_mpe_simple_spread_v3.pt")
+    teacher = load_policy(rnn)
+    channel = training_transforms(DelayTrainingConfig(delay=[0, 0]), SPREAD, ["agent"])
+    env = _env(SPREAD, [*channel, *policy_input_transforms(teacher, SPREAD)], 3, max_steps=7)
+    with torch.no_grad():
+        td = env.rollout(17, teacher, break_when_any_done=False)
+    assert int(td["next", "done"].any(-1).sum()) >= 6  # two resets per row inside the rollout
+    got = teacher_targets(teacher, td, ["agent"], "action_value")["agent"]
+    torch.testing.assert_close(got, td["agent", "action_value"])
+    # a zero state only at the rows' first step would read the later episodes differently
+    once = td.clone()
+    once["next", "done"] = torch.zeros_like(once["next", "done"])
+    assert not torch.allclose(
+        teacher_targets(teacher, once, ["agent"], "action_value")["agent"], got
+    )
+    config = load_config(
+        QMIXConfig, {"task": SPREAD, "env": {"max_steps": 25}, "delay_training": {"teacher": rnn}}
+    )
+    assert load_teacher(config, ("action_value", "action"))[1] == "action_value"
+
+
 def test_a_scripted_teacher_is_distilled_through_its_actions(tmp_path):
     """QMIX distils the scripted Tag predators (no Q values) by cross-entropy on their actions:
     with a large kd_coeff the student's greedy actions agree with the teacher's far above chance."""

@@ -6,14 +6,16 @@ their simplest faithful form:
 
 * **DR** (delay randomisation): the training env has a :class:`~torchrl_delay.channel.DelayChannel`
   with a uniform per-packet delay on ``delay = [low, high]`` (inclusive; FIFO streams, as the
-  evaluation channel), and the policy learns on the delay-unaware view it will be shown.
+  evaluation channel), or RDC's draws on that range (``draws: rdc``), and the policy learns on the
+  delay-unaware view it will be shown.
 * **DR + H** (``history > 1`` and/or ``ages``): the policy reads the last ``history`` delayed
   observations (torchrl's :class:`~torchrl.envs.transforms.CatFrames`, which repeats the reset
   observation at the start of an episode) and the age of every block (the channel's ``block_age``,
   divided by ``delay[1]``), concatenated by :class:`~torchrl.envs.transforms.CatTensors` into the
   group's ``observation``. The policy's architecture is the task's; only its input is wider.
-* **DR + H + KD** (``teacher``): plus distillation from a delay-free policy that sees the true
-  observation (the channel's ``true_observation``), during training only: the student's Q values
+* **DR + H + KD** (``teacher``): plus distillation from a delay-free policy (feed-forward, or
+  recurrent as RDC's QMIX teacher: stepped through each episode) that sees the true observation
+  (the channel's ``true_observation``), during training only: the student's Q values
   (QMIX) or action means (MAPPO) regress the teacher's, weighted by ``kd_coeff``; a teacher without
   Q values (a scripted discrete policy) is distilled through its actions (cross-entropy).
 
@@ -49,15 +51,21 @@ from torch import nn
 from torchrl.envs.transforms import (
     CatFrames,
     CatTensors,
+    Compose,
     DTypeCastTransform,
     ObservationNorm,
     Transform,
+    TransformedEnv,
 )
 
 from torchrl_delay.channel import DelayChannel, RDCUniformDelay, UniformDelay
 from torchrl_delay.layouts import get_layout
 from torchrl_delay.policies.configs import DelayTrainingConfig
-from torchrl_delay.policies.inputs import policy_input_transforms
+from torchrl_delay.policies.inputs import (
+    INPUTS_ATTRIBUTE,
+    RecurrentState,
+    policy_input_transforms,
+)
 
 __all__ = [
     "DelayInputs",
@@ -66,6 +74,7 @@ __all__ = [
     "distillation_loss",
     "input_transforms",
     "load_teacher",
+    "recurrent_state_of",
     "teacher_targets",
     "training_transforms",
 ]
@@ -146,35 +155,69 @@ class DelayInputs:
         return input_transforms(self.config, layout, self.groups)
 
 
+def recurrent_state_of(policy) -> RecurrentState | None:
+    """The :class:`~torchrl_delay.policies.inputs.RecurrentState` a policy carries, or ``None``."""
+    specs = getattr(policy, INPUTS_ATTRIBUTE, None) or []
+    return next((spec for spec in specs if isinstance(spec, RecurrentState)), None)
+
+
 def teacher_targets(teacher: nn.Module, batch, groups: Sequence[str], target: str) -> dict:
     """The teacher's ``(group, target)`` entries on the true observations of ``batch``.
 
     The teacher acts on a copy of ``batch`` whose ``(group, "observation")`` is the channel's
     ``(group, "true_observation")``: it is the delay-free policy seeing what the student cannot.
+
+    A recurrent teacher (one that carries a :class:`~torchrl_delay.policies.inputs.RecurrentState`,
+    e.g. a recurrent QMIX) is stepped along the batch's last dimension (``[N, T]``, time last, as a
+    collector's batch), from a zero state at each row's first step and after every step marked
+    ``("next", "done")``, so it reads each episode exactly as it would acting in the env.
     """
     from tensordict import TensorDict
 
-    td = TensorDict(
-        {(g, "observation"): batch.get((g, "true_observation")) for g in groups},
-        batch_size=batch.batch_size,
-    )
+    def observe(td) -> TensorDict:
+        return TensorDict(
+            {(g, "observation"): td.get((g, "true_observation")) for g in groups},
+            batch_size=td.batch_size,
+        )
+
+    state = recurrent_state_of(teacher)
     with torch.no_grad():
-        out = teacher(td)
-    return {g: out.get((g, target)) for g in groups}
+        if state is None:
+            out = teacher(observe(batch))
+            return {g: out.get((g, target)) for g in groups}
+        if batch.ndim < 1:
+            raise ValueError("a recurrent teacher needs a batch with a time dimension, [..., T].")
+        done = batch.get(("next", "done")).reshape(*batch.shape, -1).any(-1)
+        starts = torch.ones_like(done)
+        starts[..., 1:] = done[..., :-1]
+        hidden = None
+        steps: dict[str, list[torch.Tensor]] = {g: [] for g in groups}
+        for t in range(batch.shape[-1]):
+            td = observe(batch[..., t])
+            td.set("is_init", starts[..., t, None])
+            if hidden is None:
+                hidden = torch.zeros(*td.batch_size, state.n_agents, state.hidden, device=td.device)
+            td.set(state.key, hidden)
+            out = teacher(td)
+            hidden = out.get(("next", state.key))
+            for g in groups:
+                steps[g].append(out.get((g, target)))
+    return {g: torch.stack(steps[g], batch.ndim - 1) for g in groups}
 
 
 def load_teacher(config, targets: Sequence[str]) -> tuple[nn.Module, str] | tuple[None, None]:
     """The distillation teacher of a trainer ``config`` and the entry it is distilled through
     (``(None, None)`` without ``delay_training.teacher``).
 
-    The teacher is a delay-free checkpoint of the same task (it reads the plain observation, fed the
-    true one by :func:`teacher_targets`); the target is the first of ``targets`` it writes for every
+    The teacher is a delay-free checkpoint of the same task, feed-forward or recurrent (it reads the
+    plain observation, fed the true one by :func:`teacher_targets`); the target is the first of ``targets`` it writes for every
     group the student acts for: a QMIX student takes ``"action_value"`` (a QMIX teacher's Q values)
     or ``"action"`` (any discrete teacher, e.g. the scripted Tag predators: its greedy action), a
     MAPPO student ``"loc"`` (the action means).
 
     Raises:
-        ValueError: the teacher reads more than its observation, or writes none of ``targets``.
+        ValueError: the teacher reads more than its observation (and its recurrent state), or
+            writes none of ``targets``.
     """
     delay = config.delay_training
     if delay is None or delay.teacher is None:
@@ -183,12 +226,15 @@ def load_teacher(config, targets: Sequence[str]) -> tuple[nn.Module, str] | tupl
     from torchrl_delay.policies.checkpoint import load_policy
 
     teacher = load_policy(delay.teacher, task=config.task)
-    if policy_input_transforms(teacher, config.task):
+    specs = getattr(teacher, INPUTS_ATTRIBUTE, None) or []
+    if any(not isinstance(spec, RecurrentState) for spec in specs):
         raise ValueError(
-            f"delay_training.teacher {delay.teacher!r} reads more than its observation (a history, "
-            "block ages or a recurrent state); the teacher must be a delay-free feed-forward policy."
+            f"delay_training.teacher {delay.teacher!r} reads more than its observation (a history "
+            "or block ages); the teacher must be a delay-free policy (feed-forward or recurrent)."
         )
     env = make_env(config.task, num_envs=2, seed=0, **config.env)
+    if specs:
+        env = TransformedEnv(env, Compose(*policy_input_transforms(teacher, config.task)))
     with torch.no_grad():
         out = teacher(env.reset())
     env.close()
