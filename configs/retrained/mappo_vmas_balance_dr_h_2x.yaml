@@ -34,6 +34,10 @@ num_threads: 1
 delay_training:
   # [low, high]: the training channel's per-packet delay, uniform on low..high steps
   delay: [0, 12]
+  # how the delay is drawn on [low, high]: uniform (each packet its own delay,
+  # torchrl_delay.channel.UniformDelay) or rdc (RDC's draws: a receiver-side age per receiver and
+  # block each step, growing by at most 1, RDCUniformDelay; RDC trains on rdc [3, 9])
+  draws: uniform
   # delayed observations the policy reads (1: the current delayed view only)
   history: 9
   # the policy also reads every block's age (steps / delay[1])
