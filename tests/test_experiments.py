@@ -368,6 +368,12 @@ def test_paper_sweep_summary_recovery_ratios(tmp_path):
     )
     config = experiment_config(task_config, "c_noise", "out", ["seeds=[3]"])
     assert config.seeds == [3] and "kinematic" not in config.methods
+    # a run override names the run's folders as the task config's run would
+    second = experiment_config(task_config, "c_noise", "out", ["run=second_seed_set"])
+    assert second.out_dir == os.path.join("out", "second_seed_set", "c_noise")
+    assert second.cells_dir == os.path.join("out", "second_seed_set", "cells")
+    moved = experiment_config(task_config, "c_noise", "out", ["run=x", "out_dir=elsewhere"])
+    assert moved.out_dir == "elsewhere" and moved.run == "x"
     assert config.out_dir == "out/t_x/c_noise"
 
 

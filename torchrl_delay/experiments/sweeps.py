@@ -141,6 +141,9 @@ def experiment_config(
     """
     if experiment not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {experiment!r}; choose from {sorted(EXPERIMENTS)}.")
+    overrides = list(overrides)
+    if overrides:  # an override of run (or task, env, cells_dir) also names the folders
+        task_config = load_config(ExperimentConfig, config_to_dict(task_config), overrides)
     slug = re.sub(r"[^A-Za-z0-9._-]", "_", task_config.run or experiment_label(task_config))
     config = {
         **config_to_dict(task_config),
