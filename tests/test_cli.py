@@ -225,9 +225,10 @@ def test_run_experiment_cli_with_your_own_env(tmp_path):
 
 def test_overrides_may_follow_options():
     args = paper_experiments.build_parser().parse_intermixed_args(
-        ["--task-config", "t.yaml", "seeds=[0]", "--out", "o", "episodes=2"]
+        ["--task-config", "t.yaml", "seeds=[0]", "--out", "o", "episodes=2", "--task-config", "u"]
     )
-    assert (args.config, args.out, args.overrides) == ("t.yaml", "o", ["seeds=[0]", "episodes=2"])
+    assert (args.config, args.out) == (["t.yaml", "u"], "o")
+    assert args.overrides == ["seeds=[0]", "episodes=2"]
 
 
 def test_world_model_report_labels_known_inputs():

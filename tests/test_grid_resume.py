@@ -159,6 +159,43 @@ def test_paper_experiments_of_a_task_share_the_jobs_they_have_in_common(
     assert evaluations == []
 
 
+@needs_policy
+def test_a_grid_of_two_tasks_runs_in_one_pool_as_each_run_alone(tmp_path):
+    """run_grid: two experiments of different configs in one process pool write what each writes
+    run alone, and re-running the grid finds everything done; the experiments must agree on where
+    the pool runs."""
+    other = {**TINY, "episodes": 3, "settings": ["fixed:2"], "seeds": [3]}
+    configs = [
+        {**TINY, "out_dir": str(tmp_path / "grid" / "a"), "backend": "process", "workers": 2},
+        {**other, "out_dir": str(tmp_path / "grid" / "b"), "backend": "process", "workers": 2},
+    ]
+    rows = runner.run_grid(configs)
+    assert [len(r) for r in rows] == [N_JOBS, 1 + 2]
+    for name, config in zip("ab", (TINY, other), strict=True):
+        alone = tmp_path / "alone" / name
+        run_experiment({**config, "out_dir": str(alone)})
+        assert _csv(alone) == _csv(tmp_path / "grid" / name), name
+        assert _table(alone) == _table(tmp_path / "grid" / name), name
+    with pytest.raises(ValueError, match="must agree on"):
+        runner.run_grid([configs[0], {**configs[1], "workers": 1}])
+
+
+@needs_policy
+def test_a_grid_counts_the_jobs_done_before_and_shared(tmp_path, evaluations):
+    """A job two experiments of one store share runs once; a re-run of the grid runs nothing."""
+    cells_dir = str(tmp_path / "cells")
+    first = {**TINY, "out_dir": str(tmp_path / "a"), "cells_dir": cells_dir}
+    second = {**first, "out_dir": str(tmp_path / "b"), "settings": ["fixed:3", "fixed:5"]}
+    runner.run_grid([first, second])
+    shared = [("undelayed", "none", 0), ("undelayed", "none", 1), ("stale", "fixed:3", 0)]
+    for job in shared:
+        assert evaluations.count(job) == 1, job
+    assert len(evaluations) == N_JOBS + 2 * 2  # second adds fixed:5 for both methods and seeds
+    evaluations.clear()
+    runner.run_grid([first, second])
+    assert evaluations == []
+
+
 class _Interrupted(Exception):
     pass
 

@@ -606,7 +606,7 @@ def _field_help(cls: type, prefix: str = "") -> list[str]:
 
 
 def add_config_arguments(
-    parser: argparse.ArgumentParser, cls: type, *, flag: str = "--config"
+    parser: argparse.ArgumentParser, cls: type, *, flag: str = "--config", many: bool = False
 ) -> argparse.ArgumentParser:
     """Add ``--config FILE`` and positional ``KEY=VALUE`` overrides for ``cls`` to ``parser``.
 
@@ -616,6 +616,8 @@ def add_config_arguments(
     Keyword Args:
         flag (str): the option naming the YAML file (``--config``; e.g. ``--task-config`` where
             the file is one part of a larger run).
+        many (bool): the option may be given several times, one file each (``args.config`` is
+            then a list, ``None`` without the option); the overrides apply to every file.
 
     Example:
         >>> import argparse
@@ -633,7 +635,9 @@ def add_config_arguments(
         dest="config",
         metavar="FILE",
         default=None,
-        help=f"YAML file of {cls.__name__} fields (the defaults without it)",
+        action="append" if many else "store",
+        help=f"YAML file of {cls.__name__} fields (the defaults without it)"
+        + (f"; give {flag} again for each further file" if many else ""),
     )
     parser.add_argument(
         "overrides",

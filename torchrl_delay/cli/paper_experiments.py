@@ -1,4 +1,4 @@
-"""``torchrl-delay-paper``: the paper's experiments for one task, merging split runs, the summary.
+"""``torchrl-delay-paper``: the paper's experiments of one or more tasks, merging runs, the summary.
 
 A task config names a registered task, or your own env (``task: null``, ``env``, ``layout``,
 ``policy``, ``world_model``: the fields of ``torchrl-delay-experiment``'s config).
@@ -9,6 +9,8 @@ Examples::
     torchrl-delay-paper --task-config configs/paper/mpe_simple_tag_v3.yaml \\
         --experiments a_fixed_delay,b_random_loss seeds=[0,1] episodes=16
     torchrl-delay-paper --task-config configs/paper/vmas_balance.yaml backend=ray
+    torchrl-delay-paper --task-config configs/paper/vmas_balance.yaml \\
+        --task-config configs/paper/mpe_simple_spread_v3.yaml backend=process workers=2
     torchrl-delay-paper --summary                      # outputs/paper/summary.md
     torchrl-delay-paper --merge outputs/paper/vmas_balance/a_fixed_delay \\
         outputs/more/vmas_balance/a_fixed_delay
@@ -21,7 +23,11 @@ history-window analysis at delays 6 and 12, RDC's ρ beside), ``e_action_delay``
 experiments the paper ran on it (``d_horizon`` on MPE only), with the task config's seeds and
 episodes. Each experiment writes ``<out>/<run>/<experiment>/``: the runner's ``results.csv``,
 ``settings.json`` (the exact config), ``table.md``, a plot, and ``command.txt`` (the command that
-made it). ``KEY=VALUE`` overrides apply to every experiment's config. The experiments of a run share
+made it). ``KEY=VALUE`` overrides apply to every experiment's config. ``--task-config`` may be
+given several times: the experiments of every task then run as one grid, as a single task's
+experiments always do (:func:`~torchrl_delay.experiments.runner.run_grid`: every job not done yet
+in one pool of the ``backend``, ``process`` with ``workers=2`` for two cores or ``ray`` for a
+cluster, one progress bar and remaining time for the whole grid). The experiments of a run share
 ``<out>/<run>/cells/``, each finished job's result keyed by a fingerprint of its config, code and
 checkpoints (:mod:`torchrl_delay.experiments.cells`): a job two experiments share runs once, and the
 same command run again (after an interruption, or with more seeds) runs only the jobs not done yet
@@ -41,7 +47,7 @@ import sys
 from pathlib import Path
 
 from torchrl_delay.config import add_config_arguments, load_config
-from torchrl_delay.experiments.config import ExperimentConfig, experiment_label
+from torchrl_delay.experiments.config import ExperimentConfig
 from torchrl_delay.experiments.sweeps import (
     EXPERIMENTS,
     default_experiments,
@@ -78,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="RUN",
         help="merge the runs after the first into the first (runner.merge_runs), then exit",
     )
-    return add_config_arguments(parser, ExperimentConfig, flag="--task-config")
+    return add_config_arguments(parser, ExperimentConfig, flag="--task-config", many=True)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -90,7 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     # imported after parsing: --help and usage errors answer without importing torchrl
     import torch
 
-    from torchrl_delay.experiments.runner import rewrite_outputs, run_experiment
+    from torchrl_delay.experiments.runner import rewrite_outputs, run_grid
 
     torch.set_num_threads(1)
     if args.merge:
@@ -99,24 +105,33 @@ def main(argv: list[str] | None = None) -> None:
     if not args.summary:
         if not args.config:
             parser.error("--task-config is required (or --summary, or --merge)")
+        configs = []
         try:
-            task_config = load_config(ExperimentConfig, args.config)
-            names = (
-                [n for n in args.experiments.split(",") if n]
-                if args.experiments
-                else default_experiments(task_config.task)
-            )
-            unknown = sorted(set(names) - set(EXPERIMENTS))
-            if unknown:
-                parser.error(f"unknown experiments {unknown}; choose from {sorted(EXPERIMENTS)}")
-            configs = [experiment_config(task_config, n, args.out, args.overrides) for n in names]
+            for path in args.config:
+                task_config = load_config(ExperimentConfig, path)
+                names = (
+                    [n for n in args.experiments.split(",") if n]
+                    if args.experiments
+                    else default_experiments(task_config.task)
+                )
+                unknown = sorted(set(names) - set(EXPERIMENTS))
+                if unknown:
+                    parser.error(
+                        f"unknown experiments {unknown}; choose from {sorted(EXPERIMENTS)}"
+                    )
+                configs += [
+                    experiment_config(task_config, n, args.out, args.overrides) for n in names
+                ]
         except ValueError as e:
             parser.error(str(e))
-        for name, config in zip(names, configs, strict=True):
+        for config in configs:
             os.makedirs(config.out_dir, exist_ok=True)
             Path(config.out_dir, "command.txt").write_text(command + "\n")
-            print(f"\n=== {experiment_label(task_config)}: {name} -> {config.out_dir}")
-            run_experiment(config)
+        print(
+            f"{len(configs)} experiments of {len(args.config)} task config(s) in one grid: "
+            + ", ".join(c.out_dir for c in configs)
+        )
+        run_grid(configs)
     else:  # the per-run tables follow the current ρ rule too
         for csv_path in sorted(Path(args.out).glob("*/*/results.csv")):
             rewrite_outputs(csv_path.parent)

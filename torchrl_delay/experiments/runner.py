@@ -73,6 +73,7 @@ import statistics
 import time
 import uuid
 from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
 
 import torch
 from torchrl.envs import Compose, EnvBase, TransformedEnv
@@ -110,6 +111,7 @@ __all__ = [
     "resolve_policy",
     "rewrite_outputs",
     "run_experiment",
+    "run_grid",
 ]
 
 
@@ -436,6 +438,146 @@ def _cell_store(config: dict, objects: Mapping) -> CellStore | None:
     return CellStore(config["cells_dir"] or os.path.join(config["out_dir"], "cells"), base)
 
 
+@dataclass(frozen=True)
+class _Run:
+    """One experiment made ready to run: its checked config (a dict), the objects passed for its
+    fields, its label, its jobs, its store of finished jobs, the workers' context key and the
+    config fields that change numbers."""
+
+    config: dict
+    objects: dict
+    label: str
+    jobs: list
+    store: CellStore | None
+    key: str
+    numeric: dict
+
+    @property
+    def spec(self) -> tuple[str, dict, dict, str]:
+        """What :func:`_run_job` needs besides the job."""
+        return self.key, self.numeric, self.objects, self.label
+
+
+def _prepare(config, objects: dict) -> _Run:
+    """Check ``config`` (with the objects' labels in their fields) and list its jobs."""
+    fields = config_to_dict(config) if isinstance(config, ExperimentConfig) else dict(config or {})
+    fields.update({name: _label(obj) for name, obj in objects.items()})
+    config = config_to_dict(load_config(ExperimentConfig, fields))
+    config = _with_task_defaults(config)
+    if any(m.startswith("gru") for m in config["methods"]) and "world_model" not in objects:
+        # fail here, not in every worker
+        _world_model_paths(
+            config["world_model"],
+            resolve_layout(objects.get("layout") or config["layout"] or _registered_task(config)),
+        )
+    numeric = {k: v for k, v in config.items() if k not in EXECUTION_FIELDS}
+    key = json.dumps(numeric, sort_keys=True, default=str) + "#" + uuid.uuid4().hex
+    return _Run(
+        config,
+        objects,
+        experiment_label(config),
+        list(_jobs(config)),
+        _cell_store(config, objects),
+        key,
+        numeric,
+    )
+
+
+#: The fields every experiment of one :func:`run_grid` call must agree on: they say where its one
+#: pool of jobs runs.
+GRID_FIELDS = ("backend", "workers", "ray_address", "ray_runtime_env", "progress")
+
+
+def _run_grid_job(item: tuple[int, tuple, tuple]) -> dict:
+    """A job of :func:`run_grid`'s pool: ``(experiment index, its run spec, job)``."""
+    _, spec, job = item
+    return _run_job(spec, job)
+
+
+def run_grid(configs: Iterable[ExperimentConfig | Mapping]) -> list[list[dict]]:
+    """Run several experiments as one grid: every job not done yet in one pool, then each
+    experiment's outputs; returns each experiment's rows.
+
+    The jobs of all experiments are listed first, a job two experiments share (the same cell of one
+    store, e.g. a task's undelayed baseline of a seed in all its paper experiments) once, and run in
+    a single :func:`~torchrl_delay.experiments.backends.map_jobs` call on the experiments'
+    backend, grouped by experiment (a worker builds each experiment's context once per stretch of
+    its jobs). Each result goes to its experiment's store as it finishes, so an interrupted grid
+    resumes with what is left, and the progress bar and its remaining time cover the whole grid.
+    Then :func:`run_experiment` of each config writes its outputs from the stored cells.
+
+    *Decision*: one pool over every experiment, not one pool per experiment, because a pool per
+    experiment leaves workers idle at the end of each one (on two cores, half of a long task's last
+    job); the outputs are written by :func:`run_experiment` itself, so a grid writes exactly what
+    running the experiments one by one writes. The experiments must agree on
+    :data:`GRID_FIELDS` (where the pool runs); an experiment whose results cannot be stored (an
+    object without a fingerprint) runs in its own :func:`run_experiment` after the pool.
+
+    Example::
+
+        configs = [experiment_config(task, name, "outputs/paper") for name in ("a_fixed_delay",
+                   "b_random_loss")]
+        rows_a, rows_b = run_grid(configs)
+    """
+    runs = [_prepare(c, {}) for c in configs]
+    if not runs:
+        return []
+    first = runs[0].config
+    for run in runs[1:]:
+        differ = [f for f in GRID_FIELDS if run.config[f] != first[f]]
+        if differ:
+            raise ValueError(
+                f"run_grid: the experiments run in one pool, so they must agree on {differ}; "
+                f"{run.label} ({run.config['out_dir']}) differs from {runs[0].label}"
+            )
+    items, seen, done = [], set(), 0
+    for index, run in enumerate(runs):
+        if run.store is None:
+            continue
+        for job in run.jobs:
+            path = run.store.path(job)
+            if path in seen:
+                continue
+            seen.add(path)
+            if run.config["resume"] and run.store.load(job) is not None:
+                done += 1
+                continue
+            items.append((index, run.spec, job))
+    last = [time.perf_counter()]
+
+    def finished(item, row: dict) -> None:  # as in run_experiment: seconds add up to wall time
+        now = time.perf_counter()
+        runs[item[0]].store.store(item[2], row, seconds=now - last[0])
+        last[0] = now
+
+    try:
+        map_jobs(
+            _run_grid_job,
+            items,
+            first["backend"],
+            workers=first["workers"],
+            ray_address=first["ray_address"],
+            ray_init_kwargs={"runtime_env": first["ray_runtime_env"]}
+            if first["ray_runtime_env"]
+            else None,
+            progress=first["progress"],
+            desc=f"grid of {len(runs)} experiments",
+            describe=lambda item, row: (
+                f"{row['task']} {row['method']} {row['setting']} seed {row['seed']}"
+            ),
+            on_result=finished,
+            initial=done,
+        )
+    finally:
+        for run in runs:
+            _CONTEXTS.pop(run.key, None)
+    # the pool stored every job: each experiment now reads its cells and writes its outputs
+    return [
+        run_experiment({**run.config, "resume": run.config["resume"] or run.store is not None})
+        for run in runs
+    ]
+
+
 def run_experiment(
     config: ExperimentConfig | Mapping | None = None,
     *,
@@ -486,25 +628,21 @@ def run_experiment(
         )
         if obj is not None
     }
-    fields = config_to_dict(config) if isinstance(config, ExperimentConfig) else dict(config or {})
-    fields.update({name: _label(obj) for name, obj in objects.items()})
-    config = config_to_dict(load_config(ExperimentConfig, fields))
-    config = _with_task_defaults(config)
-    if any(m.startswith("gru") for m in config["methods"]) and "world_model" not in objects:
-        # fail here, not in every worker
-        _world_model_paths(
-            config["world_model"],
-            resolve_layout(objects.get("layout") or config["layout"] or _registered_task(config)),
-        )
+    run = _prepare(config, objects)
+    config, label, jobs, store, key, numeric = (
+        run.config,
+        run.label,
+        run.jobs,
+        run.store,
+        run.key,
+        run.numeric,
+    )
     out_dir = config["out_dir"]
     os.makedirs(out_dir, exist_ok=True)
     with open(os.path.join(out_dir, "settings.json"), "w") as f:
         json.dump(config, f, indent=2)
     logger = _logger(config, out_dir)
-    label = experiment_label(config)
-    jobs = list(_jobs(config))
     start = time.perf_counter()
-    store = _cell_store(config, objects)
     rows: list[dict | None] = [None] * len(jobs)
     reused = 0.0  # the seconds the reused jobs took when they ran
     if store is not None and config["resume"]:
@@ -514,8 +652,6 @@ def run_experiment(
                 rows[i] = _row(label, job, cell["result"])
                 reused += cell["seconds"]
     todo = [i for i, row in enumerate(rows) if row is None]
-    numeric = {k: v for k, v in config.items() if k not in EXECUTION_FIELDS}
-    key = json.dumps(numeric, sort_keys=True, default=str) + "#" + uuid.uuid4().hex
     ray_kwargs = {"runtime_env": config["ray_runtime_env"]} if config["ray_runtime_env"] else None
     last = [time.perf_counter()]
 
