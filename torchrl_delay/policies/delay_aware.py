@@ -210,10 +210,10 @@ def load_teacher(config, targets: Sequence[str]) -> tuple[nn.Module, str] | tupl
     (``(None, None)`` without ``delay_training.teacher``).
 
     The teacher is a delay-free checkpoint of the same task, feed-forward or recurrent (it reads the
-    plain observation, fed the true one by :func:`teacher_targets`); the target is the first of ``targets`` it writes for every
-    group the student acts for: a QMIX student takes ``"action_value"`` (a QMIX teacher's Q values)
-    or ``"action"`` (any discrete teacher, e.g. the scripted Tag predators: its greedy action), a
-    MAPPO student ``"loc"`` (the action means).
+    plain observation, fed the true one by :func:`teacher_targets`); the target is the first of
+    ``targets`` it writes for every group the student acts for: a QMIX student takes
+    ``"action_value"`` (a QMIX teacher's Q values) or ``"action"`` (any discrete teacher, e.g. the
+    scripted Tag predators: its greedy action), a MAPPO student ``"loc"`` (the action means).
 
     Raises:
         ValueError: the teacher reads more than its observation (and its recurrent state), or
