@@ -160,7 +160,7 @@ def test_paper_experiments_of_a_task_share_the_jobs_they_have_in_common(
 
 
 @needs_policy
-def test_a_grid_of_two_tasks_runs_in_one_pool_as_each_run_alone(tmp_path):
+def test_a_grid_of_two_tasks_runs_in_one_pool_as_each_run_alone(tmp_path, monkeypatch):
     """run_grid: two experiments of different configs in one process pool write what each writes
     run alone, and re-running the grid finds everything done; the experiments must agree on where
     the pool runs."""
@@ -169,8 +169,17 @@ def test_a_grid_of_two_tasks_runs_in_one_pool_as_each_run_alone(tmp_path):
         {**TINY, "out_dir": str(tmp_path / "grid" / "a"), "backend": "process", "workers": 2},
         {**other, "out_dir": str(tmp_path / "grid" / "b"), "backend": "process", "workers": 2},
     ]
+    pools = []  # the job lists handed to a pool: the grid's, then the experiments' (all done)
+    real_map_jobs = runner.map_jobs
+
+    def counted_map_jobs(fn, jobs, *args, **kwargs):
+        pools.append(list(jobs))
+        return real_map_jobs(fn, pools[-1], *args, **kwargs)
+
+    monkeypatch.setattr(runner, "map_jobs", counted_map_jobs)
     rows = runner.run_grid(configs)
     assert [len(r) for r in rows] == [N_JOBS, 1 + 2]
+    assert [len(p) for p in pools] == [N_JOBS + 1 + 2, 0, 0], "one pool for every job"
     for name, config in zip("ab", (TINY, other), strict=True):
         alone = tmp_path / "alone" / name
         run_experiment({**config, "out_dir": str(alone)})

@@ -483,6 +483,19 @@ def _prepare(config, objects: dict) -> _Run:
     )
 
 
+def _pool_kwargs(config: dict) -> dict:
+    """:func:`~torchrl_delay.experiments.backends.map_jobs`'s arguments for where a config's jobs
+    run (its :data:`GRID_FIELDS`)."""
+    runtime_env = config["ray_runtime_env"]
+    return {
+        "backend": config["backend"],
+        "workers": config["workers"],
+        "ray_address": config["ray_address"],
+        "ray_init_kwargs": {"runtime_env": runtime_env} if runtime_env else None,
+        "progress": config["progress"],
+    }
+
+
 #: The fields every experiment of one :func:`run_grid` call must agree on: they say where its one
 #: pool of jobs runs.
 GRID_FIELDS = ("backend", "workers", "ray_address", "ray_runtime_env", "progress")
@@ -554,13 +567,7 @@ def run_grid(configs: Iterable[ExperimentConfig | Mapping]) -> list[list[dict]]:
         map_jobs(
             _run_grid_job,
             items,
-            first["backend"],
-            workers=first["workers"],
-            ray_address=first["ray_address"],
-            ray_init_kwargs={"runtime_env": first["ray_runtime_env"]}
-            if first["ray_runtime_env"]
-            else None,
-            progress=first["progress"],
+            **_pool_kwargs(first),
             desc=f"grid of {len(runs)} experiments",
             describe=lambda item, row: (
                 f"{row['task']} {row['method']} {row['setting']} seed {row['seed']}"
@@ -652,7 +659,6 @@ def run_experiment(
                 rows[i] = _row(label, job, cell["result"])
                 reused += cell["seconds"]
     todo = [i for i, row in enumerate(rows) if row is None]
-    ray_kwargs = {"runtime_env": config["ray_runtime_env"]} if config["ray_runtime_env"] else None
     last = [time.perf_counter()]
 
     def finished(job: tuple[str, DelaySetting, int], row: dict) -> None:
@@ -667,11 +673,7 @@ def run_experiment(
         computed = map_jobs(
             functools.partial(_run_job, (key, numeric, objects, label)),
             [jobs[i] for i in todo],
-            config["backend"],
-            workers=config["workers"],
-            ray_address=config["ray_address"],
-            ray_init_kwargs=ray_kwargs,
-            progress=config["progress"],
+            **_pool_kwargs(config),
             desc=label,
             describe=lambda job, row: (
                 f"{row['method']} {row['setting']} seed {row['seed']}: {row['mean_return']:.2f}"
