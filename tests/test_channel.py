@@ -314,6 +314,38 @@ def test_more_bad_configurations_are_rejected_with_their_reason():
         DelayChannel(LAYOUT, FixedDelay(1))(CountingMarlEnv().reset())
 
 
+def test_stream_random_draws_do_not_depend_on_the_previous_steps_pattern():
+    """Draws of one size are hashed as a run predicted from the previous step; a step that draws
+    otherwise (other sizes, other order, normals between uniforms) gets the same numbers as a
+    stream that never predicted anything, and as the hash written out by hand."""
+    from torchrl_delay.channel import StreamRandom
+    from torchrl_delay.channel.random import _GOLDEN, _M32, _mix
+
+    def stream():
+        rng = StreamRandom(11, 4, torch.device("cpu"))
+        rng.new_episode(torch.ones(4, dtype=torch.bool))
+        return rng
+
+    step = torch.tensor([3, 1, 7, 2])
+    pattern = [("u", (4, 3)), ("u", (4, 3)), ("n", (4, 2, 2)), ("u", (4, 3)), ("u", (4, 5))]
+    results = []
+    for warm_up in ([("u", (4, 3))] * 6, [("u", (4, 5)), ("n", (4, 3))], [], pattern):
+        rng = stream()
+        rng.begin(torch.tensor([1, 1, 1, 1]))
+        for kind, shape in warm_up:
+            (rng.rand if kind == "u" else rng.randn)(shape)
+        rng.begin(step)
+        results.append([(rng.rand if k == "u" else rng.randn)(s) for k, s in pattern])
+    for other in results[1:]:
+        assert all(torch.equal(x, y) for x, y in zip(results[0], other))
+    # the first uniform draw of the step, by hand: 24 bits of the hash of (key, draw 0, element)
+    rng = stream()
+    rng.begin(step)
+    element = torch.arange(3) * _GOLDEN + ((1 * _GOLDEN) & _M32)
+    bits = _mix((rng._key.view(-1, 1) + element) & _M32)
+    assert torch.equal(results[0][0], (bits >> 8).to(torch.float32) * 2.0**-24)
+
+
 def test_stream_random_draws_depend_on_their_index_only_and_any_number_fits():
     from torchrl_delay.channel import StreamRandom
 

@@ -14,6 +14,13 @@ multiply-xorshift rounds (multipliers below ``2**31``, so every product fits in 
 backend) and gives 24-bit uniforms, the resolution of ``torch.rand`` in float32. The same seed, env,
 episode and step give the same numbers whatever the batch size or the other environments do.
 
+*Decision*: a step's draws of one size are hashed in one pass. A draw's values depend only on its
+key and its draw number, so the draws that the previous step made in a row at one size are computed
+together at the first of them and handed out one by one (the channel's delay and loss models make
+the same draws every step). A step that draws differently only recomputes: the numbers never depend
+on the prediction. On CPU the hash costs a dispatch per elementwise operation, so three draws of
+6144 streams cost about half as much this way.
+
 Example:
     >>> import torch
     >>> rng = StreamRandom(seed=0, n_envs=3, device=torch.device("cpu"))
@@ -57,8 +64,8 @@ def _mix(x: torch.Tensor) -> torch.Tensor:
 
 
 def _combine(key: torch.Tensor, value: torch.Tensor | int) -> torch.Tensor:
-    """Hash ``value`` into ``key`` (both ``[0, 2**32)``)."""
-    return _mix((key ^ _mix((torch.as_tensor(value) + _GOLDEN) & _M32)) & _M32)
+    """Hash ``value`` into ``key`` (both ``[0, 2**32)``; their xor stays in that range)."""
+    return _mix(key ^ _mix((torch.as_tensor(value) + _GOLDEN) & _M32))
 
 
 class StreamRandom:
@@ -86,7 +93,11 @@ class StreamRandom:
         self._episode_key = _combine(self._env_key, self.episode & _M32)  # [N], per episode
         self._key = self._env_key.clone()
         self._draw = 0
-        self._counters: dict[int, torch.Tensor] = {}
+        # element counters of runs of draws: (first draw, draws, inner size) -> [draws, 1, inner]
+        self._counters: dict[tuple[int, int, int], torch.Tensor] = {}
+        self._sizes: list[int] = []  # the inner size of each draw of this step
+        self._previous_sizes: list[int] = []  # ... and of the previous step
+        self._run: tuple[int, int, torch.Tensor] | None = None  # (first draw, inner, uniforms)
         self.seed_version = 0  # the owner's seed version these streams belong to
 
     def new_episode(self, mask: torch.Tensor) -> None:
@@ -108,8 +119,11 @@ class StreamRandom:
             self._episode_key, step.to(device=self.device, dtype=torch.long) & _M32
         )
         self._draw = 0
+        self._previous_sizes, self._sizes = self._sizes, []
+        self._run = None
 
-    def _bits(self, shape: tuple[int, ...]) -> torch.Tensor:
+    def _uniform24(self, shape: tuple[int, ...]) -> torch.Tensor:
+        """The next draw as float32 multiples of ``2**-24`` in ``[0, 1)``, of ``shape``."""
         shape = tuple(int(s) for s in shape)
         if not shape or shape[0] != self.n_envs:
             raise ValueError(
@@ -118,26 +132,48 @@ class StreamRandom:
         inner = math.prod(shape[1:])
         if inner >= 1 << 24:
             raise ValueError(f"a per-env draw holds at most 2**24 values per env, got {inner}.")
-        # element counter: (draw number, element index) -> one distinct 32-bit Weyl offset
-        # (only the low 32 bits count: reduced first, so any number of draws per step fits int64)
-        counter = self._counter(inner) + ((((self._draw << 24) + 1) * _GOLDEN) & _M32)
+        draw = self._draw
         self._draw += 1
-        return _mix((self._key.view(-1, 1) + counter) & _M32).view(shape)
+        self._sizes.append(inner)
+        run = self._run
+        if run is None or run[1] != inner or not run[0] <= draw < run[0] + run[2].shape[0]:
+            # a new run: this draw and the ones the previous step made next at the same size
+            ahead = self._previous_sizes[draw:]
+            count = 1
+            if ahead and ahead[0] == inner:
+                while count < len(ahead) and ahead[count] == inner:
+                    count += 1
+            counter = self._counter(draw, count, inner)  # [count, 1, inner]
+            bits = _mix((self._key.view(1, -1, 1) + counter) & _M32)  # [count, N, inner]
+            # the top 24 of the 32 bits, exact in float32
+            self._run = run = (draw, inner, (bits >> 8).to(torch.float32) * (2.0**-24))
+        return run[2][draw - run[0]].view(shape)
 
-    def _counter(self, inner: int) -> torch.Tensor:
-        c = self._counters.get(inner)
+    def _counter(self, first: int, count: int, inner: int) -> torch.Tensor:
+        """Element counters of draws ``first .. first + count - 1``: (draw number, element index) ->
+        one distinct 32-bit Weyl offset each, ``[count, 1, inner]`` (only the low 32 bits count: a
+        draw's offset is reduced first, so any number of draws per step fits ``int64``)."""
+        c = self._counters.get((first, count, inner))
         if c is None:
-            c = torch.arange(inner, dtype=torch.long, device=self.device).mul_(_GOLDEN).view(1, -1)
-            self._counters[inner] = c
+            element = torch.arange(inner, dtype=torch.long, device=self.device).mul_(_GOLDEN)
+            draw = torch.tensor(
+                [(((d << 24) + 1) * _GOLDEN) & _M32 for d in range(first, first + count)],
+                dtype=torch.long,
+                device=self.device,
+            )
+            if len(self._counters) >= 256:  # a bounded cache (draw patterns are few)
+                self._counters.clear()
+            c = draw.view(-1, 1, 1) + element.view(1, 1, -1)
+            self._counters[(first, count, inner)] = c
         return c
 
     def rand(self, shape: tuple[int, ...] | torch.Size) -> torch.Tensor:
         """Uniform float32 in ``[0, 1)`` of ``shape`` (env dim first), 24-bit resolution."""
-        return (self._bits(tuple(shape)) >> 8).to(torch.float32) * (2.0**-24)
+        return self._uniform24(tuple(shape))
 
     def randn(self, shape: tuple[int, ...] | torch.Size) -> torch.Tensor:
         """Standard normal float32 of ``shape`` (env dim first), by Box–Muller on two uniforms."""
-        u1 = ((self._bits(tuple(shape)) >> 8) + 1).to(torch.float32) * (2.0**-24)  # (0, 1]
+        u1 = self._uniform24(tuple(shape)) + 2.0**-24  # (0, 1], exact in float32
         u2 = self.rand(shape)
         return torch.sqrt(-2.0 * torch.log(u1)) * torch.cos((2.0 * math.pi) * u2)
 

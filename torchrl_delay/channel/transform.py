@@ -133,7 +133,6 @@ class _GroupState:
         k, c, L = layout.n_blocks, layout.comm_dim, max_delay + 1
         self.hist_raw = torch.zeros(L, n, a, c, device=device, dtype=dtype)  # blocks as observed
         self.hist_abs = torch.zeros(L, n, a, c, device=device, dtype=dtype)  # ... in absolute frame
-        self.slot_stamp = torch.zeros(L, n, dtype=torch.long, device=device)
         self.queue = PacketRing(L, (n, a, k), device)  # packets in flight
         self.shown_raw = torch.zeros(n, a, c, device=device, dtype=dtype)
         self.shown_stamp = torch.zeros(n, a, k, dtype=torch.long, device=device)
@@ -146,7 +145,8 @@ class _GroupState:
         self.stream_index = torch.arange(n * a * k, device=device)  # (env, receiver, block) rows
         self.ring = 0  # the slot written last; one global pointer for all envs
         # Per-stream packet counters; delivered = emitted - lost - overflow - in flight - dropped.
-        self.emitted = torch.zeros(n, a, k, dtype=torch.long, device=device)
+        self.emitted = torch.zeros(n, a, k, dtype=torch.long, device=device)  # multi-rate blocks
+        self.steps_all_emit = 0  # steps at which every stream emitted (blocks of period 1)
         self.lost = torch.zeros(n, a, k, dtype=torch.long, device=device)
         self.overflow = torch.zeros(n, a, k, dtype=torch.long, device=device)
         self.dropped = 0  # in flight when their env was reset
@@ -505,8 +505,8 @@ class DelayChannel(SeededTransform):
         # 1. record this step in the ring (one global slot for all envs)
         st.ring = slot = st.queue.next_slot()
         st.hist_raw[slot] = g.comm_features(flat)
-        st.hist_abs[slot] = g.to_absolute(flat)
-        st.slot_stamp[slot] = t
+        if self.emit_packets:  # the packets' frame; the shown view needs only the raw history
+            st.hist_abs[slot] = g.to_absolute(flat)
 
         # 2. emit (period, loss, delay) and find what is due now. Packet mode keeps, per ring slot, the
         #    steps left until arrival (uint8: the small-integer ops are several times faster than int64).
@@ -524,7 +524,7 @@ class DelayChannel(SeededTransform):
         else:  # every block emits at every step
             kept = ~lost
             sent = kept & ~overflow
-            st.emitted += 1
+            st.steps_all_emit += 1
             st.lost += lost
             st.overflow += kept & overflow
         due = st.queue.push(
@@ -534,12 +534,8 @@ class DelayChannel(SeededTransform):
             fifo=self.fifo,
         )
 
-        # 3. this step's arrivals on the stamp window: window slot m holds stamp t - (L - 1) + m, so the
-        #    stamp and age of a slot follow from its index (zero-copy views); only the mask is data.
+        # 3. this step's arrivals on the stamp window: window slot m holds stamp t - (L - 1) + m
         wmask = _window(due, slot)  # [M, N, A, K], M = L, oldest stamp first
-        window_age = torch.arange(L - 1, -1, -1, device=dev)  # age of each window slot
-        age = window_age.view(L, 1, 1, 1).expand(L, n, a, k)
-        stamp = t.view(1, n, 1, 1) - age
 
         # 4. the shown view: the newest packet received so far, i.e. the last due slot of the window
         #    (found as a uint8 max of 1-based positions: 0 means nothing arrived).
@@ -561,6 +557,10 @@ class DelayChannel(SeededTransform):
 
         if not self.emit_packets:
             return None
+        # the stamp and age of a window slot follow from its index: expanded views, not data
+        window_age = torch.arange(L - 1, -1, -1, device=dev).view(L, 1, 1, 1)
+        age = window_age.expand(L, n, a, k)
+        stamp = (t.view(1, n, 1, 1) - window_age).expand(L, n, a, k)
         # 5. packet values (absolute frame); slots without an arrival are zeroed, never left holding
         #    data that was not delivered.
         if d is not None:
@@ -585,8 +585,8 @@ class DelayChannel(SeededTransform):
         """Write the view, the truth, the ages, the packets and the step of group ``g`` into ``td``;
         ``count_ages``: also add the shown ages to the statistics (every control step)."""
         truth_key = g.key(self.keys.true_observation)
-        if td.get(truth_key, None) is None:
-            td.set(truth_key, obs.clone())
+        if td.get(truth_key, None) is None:  # obs itself: the view written below is a new tensor
+            td.set(truth_key, obs)
         view = g.with_comm(flat, st.shown_raw)
         td.set(g.obs_key, self._unflat(g, view, lead))
         age = st.step.view(-1, 1, 1) - st.shown_stamp
@@ -630,7 +630,8 @@ class DelayChannel(SeededTransform):
         """
         out = {}
         for group, st in self._state.items():
-            e, lost, over = int(st.emitted.sum()), int(st.lost.sum()), int(st.overflow.sum())
+            e = int(st.emitted.sum()) + st.steps_all_emit * st.emitted.numel()
+            lost, over = int(st.lost.sum()), int(st.overflow.sum())
             in_flight = st.queue.in_flight
             out[str(group)] = {
                 "emitted": e,

@@ -320,6 +320,17 @@ class GroupLayout:
         object.__setattr__(
             self, "_comm_slice", slice(lo, lo + len(comm_index)) if contiguous else None
         )
+        # a permutation of a contiguous range (blocks listed out of feature order): writing the
+        # communicated features back is one reorder and one slice write, not a scatter
+        lo = min(comm_index) if comm_index else 0
+        permuted = sorted(comm_index) == list(range(lo, lo + len(comm_index)))
+        object.__setattr__(
+            self,
+            "_comm_range",
+            (slice(lo, lo + len(comm_index)), torch.argsort(self.comm_index))
+            if permuted and not contiguous
+            else None,
+        )
         sizes = {b.size for b in self.blocks}
         object.__setattr__(self, "_common_block_size", sizes.pop() if len(sizes) == 1 else None)
         object.__setattr__(self, "_index_cache", {})
@@ -366,14 +377,17 @@ class GroupLayout:
 
     # ------------------------------------------------------------------ frames
     def _device_index(self, device: torch.device) -> tuple[torch.Tensor, ...]:
-        """``(comm_index, anchor, relative, sign)`` on ``device``, built once per device."""
+        """``(comm_index, anchor, relative, sign, range order)`` on ``device``, built once per
+        device (the last: where each feature of a permuted range comes from in ``comm``)."""
         cache = self._index_cache
         if device not in cache:
+            order = self._comm_range[1] if self._comm_range is not None else self.comm_index
             cache[device] = (
                 self.comm_index.to(device),
                 self.comm_anchor.clamp_min(0).to(device),
                 (self.comm_anchor >= 0).to(device),
                 self.comm_sign.to(device),
+                order.to(device),
             )
         return cache[device]
 
@@ -386,11 +400,16 @@ class GroupLayout:
 
     def with_comm(self, obs: torch.Tensor, comm: torch.Tensor) -> torch.Tensor:
         """A copy of ``obs`` ``[..., F]`` whose communicated features are ``comm`` ``[..., C]``."""
-        if self._comm_slice is None:
-            return obs.index_copy(-1, self._device_index(obs.device)[0], comm.to(obs.dtype))
-        out = obs.clone()
-        out[..., self._comm_slice] = comm
-        return out
+        if self._comm_slice is not None:
+            out = obs.clone()
+            out[..., self._comm_slice] = comm
+            return out
+        if self._comm_range is not None:
+            where, _ = self._comm_range
+            out = obs.clone()
+            out[..., where] = comm.index_select(-1, self._device_index(obs.device)[4])
+            return out
+        return obs.index_copy(-1, self._device_index(obs.device)[0], comm.to(obs.dtype))
 
     def block_features(self, x: torch.Tensor) -> torch.Tensor:
         """Per-block values ``[..., K]`` repeated over each block's features ``[..., C]``."""
@@ -400,10 +419,11 @@ class GroupLayout:
 
     def to_absolute(self, obs: torch.Tensor) -> torch.Tensor:
         """Communicated vector ``[..., C]`` in absolute coordinates from observations ``[..., F]``."""
-        _, anchor, relative, sign = self._device_index(obs.device)
+        _, anchor, relative, sign, _ = self._device_index(obs.device)
         x = self.comm_features(obs)
         own = obs.index_select(-1, anchor)
-        return torch.where(relative, own + sign.to(obs.dtype) * x, x)
+        # own + sign * x in one operation (sign is +-1, so the product is exact either way)
+        return torch.where(relative, torch.addcmul(own, sign.to(obs.dtype), x), x)
 
     def from_absolute(self, comm: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """Write the absolute communicated vector ``comm`` back into a copy of ``obs``.
@@ -411,7 +431,7 @@ class GroupLayout:
         Relative features are expressed against the own position features held by ``obs`` (the
         current ones), so ``from_absolute(to_absolute(o), o) == o``.
         """
-        _, anchor, relative, sign = self._device_index(obs.device)
+        _, anchor, relative, sign, _ = self._device_index(obs.device)
         own = obs.index_select(-1, anchor)
         value = torch.where(relative, sign.to(obs.dtype) * (comm - own), comm)
         return self.with_comm(obs, value.to(obs.dtype))
