@@ -1,33 +1,34 @@
 """Delay-aware retraining side by side with the plug-in filter: same envs, seeds, delays, runner.
 
-Every row is one policy evaluated by the experiment runner with the task's paper config
-(``configs/paper/<task>.yaml``: seeds 0-7, 50 episodes, the task's default world model) on the same
-settings: fixed delays 0, 2, ..., 12; uniform [3, 9] and [6, 12]; 30 % bursty (Gilbert-Elliott)
-loss at delay 6; 10 % observation noise at delay 6. Policies and methods:
+A *study* is one delay-free policy, the policies retrained from it (``configs/retrained/*.yaml``,
+written by ``benchmarks/retrained_configs.py``) and the settings they are all evaluated on by the
+experiment runner with the paper config of that policy (its seeds, episodes and world model).
+Every retrained variant runs ``undelayed`` and ``stale`` (it reads the delayed view as trained); the
+DR variants also behind the plug-in GRU-Kalman filter. Variants: DR (the randomised channel), DR + H
+(+ 9 delayed observations and the block ages), DR + H + KD (+ distillation from the delay-free
+policy).
 
-=====================  =======================================================  =================
-row                    policy                                                   methods
-=====================  =======================================================  =================
-undelayed, stale,      the task's delay-free policy                             undelayed, stale,
-GRU-Kalman                                                                      gru_kalman
-DR, GRU-Kalman + DR    retrained with delays U[0, 12], the delay-unaware view   undelayed, stale,
-                                                                                gru_kalman
-DR + H, DR + H + KD    + 9 delayed observations and block ages (+ distillation)  undelayed, stale
-``*_max6``, ``*_2x``   trained with delays U[0, 6] only; twice the frames        undelayed, stale
-=====================  =======================================================  =================
+* ``mpe_simple_spread_v3_qmix_rnn``, ``mpe_simple_tag_v3_pretrained_prey_qmix_rnn``: the recurrent
+  QMIX policies of RDC's recipe, 8 seeds x 160 episodes (RDC's test size); variants trained on
+  RDC's training distribution (``_rdc3_9``: RDC's draws on [3, 9]) and on U[0, 12], DR + H + KD on
+  ``rdc3_9`` also at twice the budget; settings fixed 0, 2, ..., 12 and RDC's ``rdc:3:9`` and
+  ``rdc:6:12``.
+* ``mpe_simple_spread_v3``, ``mpe_simple_tag_v3``, ``vmas_balance``: the first, weaker policies
+  (an appendix), 8 seeds x 50 episodes; variants on U[0, 12], on U[0, 6] (``_max6``) and at twice the
+  budget (``_2x``); settings fixed 0, 2, ..., 12, uniform [3, 9] and [6, 12], 30 % bursty loss and
+  10 % noise at delay 6.
 
-(``configs/retrained/*.yaml`` hold every retraining run and its command; ``benchmarks/
-retrained_configs.py`` writes them.) The recovery ratio of every row uses the *delay-free policy's*
-stale and undelayed returns, ρ = (R − R_stale) / (R_undelayed − R_stale), so the rows compare on one
-scale; a retrained policy's "undelayed" column is its own delay-free return.
+The recovery ratio of every row uses the *delay-free policy's* stale and undelayed returns,
+ρ = (R − R_stale) / (R_undelayed − R_stale), so the rows compare on one scale; a retrained
+policy's "undelayed" column is its own delay-free return.
 
 Usage::
 
-    python benchmarks/retrained.py --task vmas/balance --policy mappo_vmas_balance_dr
-    python benchmarks/retrained.py --task vmas/balance --all      # every row of the task
+    python benchmarks/retrained.py --study vmas_balance --policy mappo_vmas_balance_dr
+    python benchmarks/retrained.py --study vmas_balance --all     # every row of the study
     python benchmarks/retrained.py --summary                      # results/retrained/summary.md
 
-Outputs: ``results/retrained/<task>/<policy>/`` (the runner's ``results.csv``, ``table.md``,
+Outputs: ``results/retrained/<study>/<policy>/`` (the runner's ``results.csv``, ``table.md``,
 ``settings.json``) and ``results/retrained/summary.md``.
 """
 
@@ -41,6 +42,7 @@ import os
 import statistics
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -54,66 +56,145 @@ RESULTS = Path("results/retrained")
 COST = RESULTS / "inference_cost.json"
 RETRAINED = "artifacts/policies/retrained"
 
-SETTINGS = [
-    *(f"fixed:{d}" for d in range(0, 13, 2)),
-    "uniform:3:9",
-    "uniform:6:12",
-    "fixed:6+ge:0.3:4",
-    "fixed:6+noise:0.1",
-]
-#: settings outside the ``_max6`` policies' training delays (the train/test shift)
-SHIFT = ["fixed:8", "fixed:10", "fixed:12"]
+VARIANTS = ["dr", "dr_h", "dr_h_kd"]
+LABELS = {"dr": "DR", "dr_h": "DR+H", "dr_h_kd": "DR+H+KD"}
+FIXED = tuple(f"fixed:{d}" for d in range(0, 13, 2))
 
-#: task -> (delay-free policy, stem of the retrained policies, the task's paper config)
-TASKS = {
-    "mpe/simple_spread_v3": (
+
+@dataclass(frozen=True)
+class Training:
+    """One training distribution (or budget) of a study's retrained variants."""
+
+    suffix: str  # of the policy names: <stem>_<variant><suffix>
+    label: str  # appended to the variant's column label
+    variants: tuple[str, ...] = tuple(VARIANTS)
+    filtered: bool = False  # the DR variant also behind the plug-in filter
+    outside: tuple[str, ...] = ()  # the settings outside this training's delays
+
+
+@dataclass(frozen=True)
+class Study:
+    """A delay-free policy, the policies retrained from it and the settings of the comparison."""
+
+    task: str
+    base: str  # the delay-free policy, artifacts/policies/<base>.pt
+    stem: str  # the retrained policies, artifacts/policies/retrained/<stem>_<variant><suffix>.pt
+    paper: str  # the paper config of the base policy: seeds, episodes, world model
+    trainings: tuple[Training, ...]
+    settings: tuple[str, ...]
+    headline: tuple[str, ...] = ("fixed:6", "fixed:12")  # settings of the summary's first table
+    appendix: bool = False  # a study of the first, weaker policies
+
+
+#: the shift of the U[0, 6]-trained variants: delays 8-12
+MAX6_OUTSIDE = ("fixed:8", "fixed:10", "fixed:12")
+#: the settings outside RDC's training delays [3, 9] (rdc:6:12 reaches beyond them)
+RDC_OUTSIDE = ("fixed:0", "fixed:2", "fixed:10", "fixed:12", "rdc:6:12")
+WEAK_SETTINGS = (*FIXED, "uniform:3:9", "uniform:6:12", "fixed:6+ge:0.3:4", "fixed:6+noise:0.1")
+WEAK_TRAININGS = (
+    Training("", "", filtered=True),
+    Training("_2x", " 2x"),
+    Training("_max6", " 0-6", outside=MAX6_OUTSIDE),
+)
+RDC_SETTINGS = (*FIXED, "rdc:3:9", "rdc:6:12")
+RDC_TRAININGS = (
+    Training("_rdc3_9", " rdc", filtered=True, outside=RDC_OUTSIDE),
+    Training("_rdc3_9_2x", " rdc 2x", variants=("dr_h_kd",), outside=RDC_OUTSIDE),
+    Training("", " 0-12", filtered=True),
+)
+RDC_HEADLINE = ("fixed:6", "fixed:12", "rdc:3:9", "rdc:6:12")
+
+STUDIES = {
+    "mpe_simple_spread_v3_qmix_rnn": Study(
+        "mpe/simple_spread_v3",
+        "qmix_rnn_mpe_simple_spread_v3",
+        "qmix_rnn_mpe_simple_spread_v3",
+        "configs/paper/mpe_simple_spread_v3_qmix_rnn.yaml",
+        RDC_TRAININGS,
+        RDC_SETTINGS,
+        RDC_HEADLINE,
+    ),
+    "mpe_simple_tag_v3_pretrained_prey_qmix_rnn": Study(
+        "mpe/simple_tag_v3 (pretrained prey)",
+        "qmix_rnn_mpe_simple_tag_v3_pretrained_prey",
+        "qmix_rnn_mpe_simple_tag_v3_pretrained_prey",
+        "configs/paper/mpe_simple_tag_v3_pretrained_prey_qmix_rnn.yaml",
+        RDC_TRAININGS,
+        RDC_SETTINGS,
+        RDC_HEADLINE,
+    ),
+    "mpe_simple_spread_v3": Study(
+        "mpe/simple_spread_v3",
         "qmix_mpe_simple_spread_v3",
         "qmix_mpe_simple_spread_v3",
         "configs/paper/mpe_simple_spread_v3.yaml",
+        WEAK_TRAININGS,
+        WEAK_SETTINGS,
+        appendix=True,
     ),
-    # the scripted chase predators (the learned Tag QMIX barely catches the prey); the retrained
-    # policies are QMIX students
-    "mpe/simple_tag_v3": (
+    # the scripted chase predators (the first learned Tag QMIX barely caught the scripted prey); the
+    # retrained policies are QMIX students
+    "mpe_simple_tag_v3": Study(
+        "mpe/simple_tag_v3 (scripted prey)",
         "chase_mpe_simple_tag_v3",
         "qmix_mpe_simple_tag_v3",
         "configs/paper/mpe_simple_tag_v3_chase.yaml",
+        WEAK_TRAININGS[:1],
+        WEAK_SETTINGS,
+        appendix=True,
     ),
-    "vmas/balance": ("mappo_vmas_balance", "mappo_vmas_balance", "configs/paper/vmas_balance.yaml"),
+    "vmas_balance": Study(
+        "vmas/balance",
+        "mappo_vmas_balance",
+        "mappo_vmas_balance",
+        "configs/paper/vmas_balance.yaml",
+        WEAK_TRAININGS,
+        WEAK_SETTINGS,
+        appendix=True,
+    ),
 }
 
-VARIANTS = ["dr", "dr_h", "dr_h_kd"]
-LABELS = {"dr": "DR", "dr_h": "DR+H", "dr_h_kd": "DR+H+KD"}
+
+@dataclass(frozen=True)
+class Row:
+    """One evaluated policy of a study."""
+
+    name: str
+    checkpoint: str
+    methods: tuple[str, ...]
+    variant: str | None = None  # None: the delay-free policy
+    training: Training | None = None
 
 
-def policies(task: str) -> dict[str, tuple[str, list[str]]]:
-    """``{policy name: (checkpoint, methods)}`` of every row of ``task``."""
-    base, stem, _ = TASKS[task]
-    out = {base: (f"artifacts/policies/{base}.pt", ["undelayed", "stale", "gru_kalman"])}
-    for v in VARIANTS:
-        methods = ["undelayed", "stale", "gru_kalman"] if v == "dr" else ["undelayed", "stale"]
-        out[f"{stem}_{v}"] = (f"{RETRAINED}/{stem}_{v}.pt", methods)
-        for suffix in ("_max6", "_2x"):
-            out[f"{stem}_{v}{suffix}"] = (
-                f"{RETRAINED}/{stem}_{v}{suffix}.pt",
-                ["undelayed", "stale"],
-            )
+def policies(study: str) -> dict[str, Row]:
+    """``{policy name: row}`` of every policy of ``study``, the delay-free one first."""
+    st = STUDIES[study]
+    both = ("undelayed", "stale", "gru_kalman")
+    out = {st.base: Row(st.base, f"artifacts/policies/{st.base}.pt", both)}
+    for tr in st.trainings:
+        for v in tr.variants:
+            name = f"{st.stem}_{v}{tr.suffix}"
+            methods = both if tr.filtered and v == "dr" else ("undelayed", "stale")
+            out[name] = Row(name, f"{RETRAINED}/{name}.pt", methods, v, tr)
     return out
 
 
-def task_dir(task: str) -> Path:
-    return RESULTS / task.replace("/", "_")
+def study_dir(study: str) -> Path:
+    return RESULTS / study
 
 
-def run(task: str, name: str, workers: int | None, seeds: list[int] | None, episodes: int | None):
-    path, methods = policies(task)[name]
-    if not (ROOT / path).exists():
-        print(f"skip {name}: no checkpoint {path} (train it: configs/retrained/{name}.yaml)")
+def run(study: str, name: str, workers: int | None, seeds: list[int] | None, episodes: int | None):
+    st, row = STUDIES[study], policies(study)[name]
+    if not (ROOT / row.checkpoint).exists():
+        print(
+            f"skip {name}: no checkpoint {row.checkpoint} (train it: configs/retrained/{name}.yaml)"
+        )
         return
     overrides = [
-        f"policy={path}",
-        f"methods={json.dumps(methods)}",
-        f"settings={json.dumps(SETTINGS)}",
-        f"out_dir={task_dir(task) / name}",
+        f"policy={row.checkpoint}",
+        f"methods={json.dumps(list(row.methods))}",
+        f"settings={json.dumps(list(st.settings))}",
+        f"out_dir={study_dir(study) / name}",
         "progress=false",
     ]
     if workers:
@@ -122,10 +203,10 @@ def run(task: str, name: str, workers: int | None, seeds: list[int] | None, epis
         overrides.append(f"seeds={json.dumps(seeds)}")
     if episodes:
         overrides.append(f"episodes={episodes}")
-    cfg = load_config(ExperimentConfig, ROOT / TASKS[task][2], overrides)
+    cfg = load_config(ExperimentConfig, ROOT / st.paper, overrides)
     t0 = time.time()
     run_experiment(cfg)
-    print(f"{task} {name}: {time.time() - t0:.0f} s -> {cfg.out_dir}")
+    print(f"{study} {name}: {time.time() - t0:.0f} s -> {cfg.out_dir}")
 
 
 def _rows(path: Path) -> dict[tuple[str, str], dict[int, float]]:
@@ -160,9 +241,9 @@ def _cost(name: str, policy: str) -> tuple[float, str]:
     return float(last["cpu_time_s"]) / 60, last["frames"]
 
 
-def _world_model_cost(task: str) -> float:
+def _world_model_cost(study: str) -> float:
     """CPU-minutes (single-threaded wall) to collect the default world model's data and train it."""
-    cfg = load_config(ExperimentConfig, ROOT / TASKS[task][2])
+    cfg = load_config(ExperimentConfig, ROOT / STUDIES[study].paper)
     paths = cfg.world_model if isinstance(cfg.world_model, dict) else {"": cfg.world_model}
     total = 0.0
     for p in paths.values():
@@ -172,29 +253,47 @@ def _world_model_cost(task: str) -> float:
     return total / 60
 
 
-def task_table(task: str) -> str:
-    base, stem, _ = TASKS[task]
-    d = task_dir(task)
-    ref = _rows(d / base)
+def _columns(study: str) -> list[tuple[str, str, str]]:
+    """``(label, policy name, method)`` of every column of a study's table, in order."""
+    st = STUDIES[study]
+    cols = [("stale", st.base, "stale"), ("GRU-K", st.base, "gru_kalman")]
+    for tr in st.trainings:
+        cols += [(LABELS[v] + tr.label, f"{st.stem}_{v}{tr.suffix}", "stale") for v in tr.variants]
+        if tr.filtered and "dr" in tr.variants:
+            cols.append(("GRU-K+DR" + tr.label, f"{st.stem}_dr{tr.suffix}", "gru_kalman"))
+    return cols
+
+
+def study_table(study: str) -> str:
+    st = STUDIES[study]
+    d = study_dir(study)
+    ref = _rows(d / st.base)
     if not ref:
-        return f"## {task}\n\nnot run: python benchmarks/retrained.py --task {task} --all\n"
+        return f"## {st.task}\n\nnot run: python benchmarks/retrained.py --study {study} --all\n"
     undelayed = ref[("undelayed", "none")]
-    columns = [("stale", base, "stale"), ("GRU-K", base, "gru_kalman")]
-    for v in VARIANTS:
-        columns.append((LABELS[v], f"{stem}_{v}", "stale"))
-    columns.append(("GRU-K+DR", f"{stem}_dr", "gru_kalman"))
-    for v in VARIANTS:
-        columns.append((LABELS[v] + " 2x", f"{stem}_{v}_2x", "stale"))
-    for v in VARIANTS:
-        columns.append((LABELS[v] + " 0-6", f"{stem}_{v}_max6", "stale"))
-    runs = {name: _rows(d / name) for _, name, _ in columns}
-    columns = [c for c in columns if runs[c[1]]]
-    lines = [f"## {task}", ""]
+    rows = policies(study)
+    runs = {name: _rows(d / name) for name in rows}
+    columns = [c for c in _columns(study) if runs[c[1]]]
+    cfg = load_config(ExperimentConfig, ROOT / st.paper)
+    outside = sorted({s for tr in st.trainings for s in tr.outside}, key=st.settings.index)
+    lines = [f"## {st.task}", ""]
     lines.append(
-        f"8 seeds x 50 episodes per cell; delay-free policy `artifacts/policies/{base}.pt`, "
-        f"undelayed return {_mean(undelayed):.2f}. Returns (mean over seeds), then ρ against the "
-        "delay-free policy's stale and undelayed returns (nan: the delay's cost is within the "
-        "paired noise). 0-6: trained with delays U[0, 6] only (8-12 are outside its training)."
+        f"{len(cfg.seeds)} seeds x {cfg.episodes} episodes per cell (`{st.paper}`); delay-free "
+        f"policy `artifacts/policies/{st.base}.pt`, undelayed return {_mean(undelayed):.2f}. "
+        "Returns (mean over seeds), then ρ against the delay-free policy's stale and undelayed "
+        "returns (nan: the delay's cost is within the paired noise). Column suffixes name the "
+        "training delays: "
+        + "; ".join(
+            f"'{tr.label.strip()}' `*{tr.suffix}`"
+            + (f" (outside: {', '.join(tr.outside)})" if tr.outside else "")
+            for tr in st.trainings
+            if tr.label
+        )
+        + (
+            f". * marks a setting outside some variant's training delays ({', '.join(outside)})."
+            if outside
+            else "."
+        )
     )
     lines.append("")
     head = (
@@ -207,18 +306,17 @@ def task_table(task: str) -> str:
     lines += [head, "|" + "---|" * (1 + 2 * len(columns) - 1)]
     undel_row = ["delay-free return"] + [
         _fmt(_mean(undelayed))
-        if name == base
+        if name == st.base
         else _fmt(_mean(runs[name].get(("undelayed", "none"))))
         for _, name, _ in columns
     ]
     lines.append("| " + " | ".join(undel_row + [""] * (len(columns) - 1)) + " |")
-    for s in SETTINGS:
-        stale = ref.get(("stale", s))
-        if stale is None:
+    for s in st.settings:
+        if ref.get(("stale", s)) is None:
             continue
         vals = [_mean(runs[name].get((m, s))) for _, name, m in columns]
         rhos = [_rho(runs, name, m, s, ref) for _, name, m in columns[1:]]
-        label = s + (" *" if s in SHIFT else "")
+        label = s + (" *" if s in outside else "")
         lines.append("| " + " | ".join([label, *map(_fmt, vals), *map(_fmt, rhos)]) + " |")
     lines += [
         "",
@@ -227,32 +325,33 @@ def task_table(task: str) -> str:
         "",
     ]
     lines += ["| what | minutes | frames |", "|---|---|---|"]
-    lines.append(f"| world model (collect + train), plug-in | {_world_model_cost(task):.1f} | |")
-    for name, (path, _) in policies(task).items():
-        if name == base or not (ROOT / path).exists():
+    lines.append(f"| world model (collect + train), plug-in | {_world_model_cost(study):.1f} | |")
+    for name, row in rows.items():
+        if name == st.base or not (ROOT / row.checkpoint).exists():
             continue
-        minutes, frames = _cost(name, path)
-        lines.append(f"| retrain {name.removeprefix(stem + '_')} | {minutes:.1f} | {frames} |")
-    minutes, frames = _cost(base, f"artifacts/policies/{base}.pt")
+        minutes, frames = _cost(name, row.checkpoint)
+        lines.append(f"| retrain {name.removeprefix(st.stem + '_')} | {minutes:.1f} | {frames} |")
+    minutes, frames = _cost(st.base, rows[st.base].checkpoint)
     own = "scripted, no training" if math.isnan(minutes) else f"{minutes:.1f}"
     lines.append(f"| (the delay-free policy's own training) | {own} | {frames} |")
     if (ROOT / COST).exists():
         costs = json.loads((ROOT / COST).read_text())
-        per_step = costs.get(task, {})
-        lines += [
-            "",
-            "Inference, ms per control step (one env, delay 6, env step included; "
-            f"`--cost`, load average {costs['load_average']:.1f}): "
-            + ", ".join(f"{k} {v:.1f}" for k, v in per_step.items()),
-        ]
+        per_step = costs.get(study, {})
+        if per_step:
+            lines += [
+                "",
+                "Inference, ms per control step (one env, delay 6, env step included; "
+                f"`--cost`, load average {costs['load_average']:.1f}): "
+                + ", ".join(f"{k} {v:.1f}" for k, v in per_step.items()),
+            ]
     lines += ["", "Commands:", ""]
-    for name in [base, *(n for n in policies(task) if n != base)]:
+    for name in rows:
         if (d / name / "results.csv").exists():
-            lines.append(f"- `python benchmarks/retrained.py --task {task} --policy {name}`")
+            lines.append(f"- `python benchmarks/retrained.py --study {study} --policy {name}`")
     return "\n".join(lines) + "\n"
 
 
-def inference_cost(task: str, steps: int = 100, repeats: int = 5) -> dict[str, float]:
+def inference_cost(study: str, steps: int = 100, repeats: int = 5) -> dict[str, float]:
     """ms per control step (one env, delay 6) of the delay-free policy on the stale view, behind the
     GRU-Kalman filter, and of the DR + H policy behind its history transforms: the median of
     ``repeats`` interleaved roll-outs of ``steps`` steps (env step included in each)."""
@@ -264,13 +363,14 @@ def inference_cost(task: str, steps: int = 100, repeats: int = 5) -> dict[str, f
     from torchrl_delay.experiments.settings import parse_setting
     from torchrl_delay.seeding import SeededTransformedEnv
 
-    base, stem, paper = TASKS[task]
-    cfg = config_to_dict(load_config(ExperimentConfig, ROOT / paper, ["episodes=2"]))
+    st = STUDIES[study]
+    cfg = config_to_dict(load_config(ExperimentConfig, ROOT / st.paper, ["episodes=2"]))
+    dr_h = next(r for r in policies(study).values() if r.variant == "dr_h")
     cases = {}
     for label, policy, method in (
-        ("stale", f"artifacts/policies/{base}.pt", "stale"),
-        ("gru_kalman", f"artifacts/policies/{base}.pt", "gru_kalman"),
-        ("dr_h", f"{RETRAINED}/{stem}_dr_h.pt", "stale"),
+        ("stale", f"artifacts/policies/{st.base}.pt", "stale"),
+        ("gru_kalman", f"artifacts/policies/{st.base}.pt", "gru_kalman"),
+        ("dr_h", dr_h.checkpoint, "stale"),
     ):
         if not (ROOT / policy).exists():
             continue
@@ -300,70 +400,97 @@ def _rho(runs: dict, name: str, method: str, setting: str, ref: dict) -> float:
     return recovery(_mean(value), _mean(stale), _mean(undelayed), gap_noise(undelayed, stale))
 
 
-def headline() -> str:
-    """One row per task: the plug-in filter against the best retrained variant at d = 6 and 12,
-    the U[0, 6]-trained variants outside their training delays (mean of d = 8, 10, 12), the
-    delay-free returns and the costs."""
+def headline(appendix: bool) -> str:
+    """One row per study: the plug-in filter against the best retrained variant of the same budget
+    at each headline setting, the variants outside their training delays (mean ρ over those
+    settings: the best variant / the plug-in filter), the delay-free returns and the costs."""
     lines = [
-        "| task | plug-in GRU-K ρ d=6 / d=12 | best retrained ρ d=6 / d=12 | retrained on U[0, 6], "
-        "ρ at d = 8-12: best / plug-in | delay-free return: policy / best retrained | "
-        "minutes: world model / best retraining |",
-        "|---|---|---|---|---|---|",
+        "| study | settings | plug-in GRU-K ρ | best retrained ρ, same budget (variant) | outside "
+        "the training delays, mean ρ: best retrained / plug-in | delay-free return: policy / best "
+        "retrained | minutes: world model / best retraining |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for task in TASKS:
-        base, stem, _ = TASKS[task]
-        d = task_dir(task)
-        ref = _rows(d / base)
-        if not ref:
+    for study, st in STUDIES.items():
+        if st.appendix != appendix:
             continue
-        names = [f"{stem}_{v}" for v in VARIANTS] + [f"{stem}_{v}_2x" for v in VARIANTS]
-        runs = {n: _rows(d / n) for n in [base, *names, *(f"{stem}_{v}_max6" for v in VARIANTS)]}
-        done = [n for n in names if runs[n]]
-        if not done:
+        d = study_dir(study)
+        ref = _rows(d / st.base)
+        rows = policies(study)
+        runs = {n: _rows(d / n) for n in rows}
+        same = [
+            r for r in rows.values() if r.variant and "2x" not in r.training.suffix and runs[r.name]
+        ]
+        if not ref or not same:
             continue
-        best = max(done, key=lambda n: _rho(runs, n, "stale", "fixed:6", ref))
-        label = LABELS[best.removeprefix(stem + "_").removesuffix("_2x")]
-        label += " 2x" if best.endswith("_2x") else ""
-        max6 = [f"{stem}_{v}_max6" for v in VARIANTS if runs[f"{stem}_{v}_max6"]]
+        best = {
+            s: max(same, key=lambda r, s=s: _rho(runs, r.name, "stale", s, ref))
+            for s in st.headline
+        }
 
-        def mean_rho(name, method, ref=ref, runs=runs):
-            return statistics.fmean(_rho(runs, name, method, s, ref) for s in SHIFT)
+        def label(r: Row) -> str:
+            return LABELS[r.variant] + r.training.label
 
-        shift_text = "-"
-        if max6:
-            best6 = max(max6, key=lambda n: mean_rho(n, "stale"))
-            shift_text = f"{_fmt(mean_rho(best6, 'stale'))} / {_fmt(mean_rho(base, 'gru_kalman'))}"
-        minutes, _ = _cost(best, policies(task)[best][0])
+        def mean_rho(name: str, method: str, settings, ref=ref, runs=runs) -> float:
+            return statistics.fmean(_rho(runs, name, method, s, ref) for s in settings)
+
+        shifted = []
+        for tr in st.trainings:
+            done = [r for r in rows.values() if r.training is tr and runs[r.name]]
+            if tr.outside and done:
+                top = max(done, key=lambda r, tr=tr: mean_rho(r.name, "stale", tr.outside))
+                shifted.append(
+                    f"{label(top)}: {_fmt(mean_rho(top.name, 'stale', tr.outside))} / "
+                    f"{_fmt(mean_rho(st.base, 'gru_kalman', tr.outside))}"
+                )
+        top = best[st.headline[0]]
+        minutes, _ = _cost(top.name, top.checkpoint)
         lines.append(
-            f"| {task} | {_fmt(_rho(runs, base, 'gru_kalman', 'fixed:6', ref))} / "
-            f"{_fmt(_rho(runs, base, 'gru_kalman', 'fixed:12', ref))} | "
-            f"{_fmt(_rho(runs, best, 'stale', 'fixed:6', ref))} / "
-            f"{_fmt(_rho(runs, best, 'stale', 'fixed:12', ref))} ({label}) | {shift_text} | "
+            f"| {study} | {' / '.join(st.headline)} | "
+            + " / ".join(_fmt(_rho(runs, st.base, "gru_kalman", s, ref)) for s in st.headline)
+            + " | "
+            + " / ".join(
+                f"{_fmt(_rho(runs, best[s].name, 'stale', s, ref))} ({label(best[s])})"
+                for s in st.headline
+            )
+            + f" | {'; '.join(shifted) or '-'} | "
             f"{_fmt(_mean(ref[('undelayed', 'none')]))} / "
-            f"{_fmt(_mean(runs[best].get(('undelayed', 'none'))))} | "
-            f"{_world_model_cost(task):.1f} / {minutes:.1f} |"
+            f"{_fmt(_mean(runs[top.name].get(('undelayed', 'none'))))} | "
+            f"{_world_model_cost(study):.1f} / {minutes:.1f} |"
         )
     return "\n".join(lines) + "\n"
 
 
 def summary() -> str:
+    main_studies = [k for k, st in STUDIES.items() if not st.appendix]
+    weak = [k for k, st in STUDIES.items() if st.appendix]
     parts = [
         "# Delay-aware retraining vs the plug-in filter",
         "",
-        "Written by `python benchmarks/retrained.py --summary` from `results/retrained/<task>/`.",
+        "Written by `python benchmarks/retrained.py --summary` from `results/retrained/<study>/`.",
+        "The recurrent QMIX policies of RDC's recipe (published strength) first; the first, weaker",
+        "policies in the appendix. Best retrained: the best variant at each setting among those",
+        "trained with the delay-free policy's budget (the 2x runs are in the tables).",
         "",
-        headline(),
+        headline(appendix=False),
     ]
-    for task in TASKS:
-        parts.append(task_table(task))
+    parts += [study_table(k) for k in main_studies]
+    parts += [
+        "# Appendix: the first, weaker policies",
+        "",
+        "Policies that lose little to delay (a recovery ratio on them is mostly noise); kept for",
+        "the comparison's history of measurements, not as evidence about the method.",
+        "",
+        headline(appendix=True),
+    ]
+    parts += [study_table(k) for k in weak]
     return "\n".join(parts)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", choices=sorted(TASKS), help="the task whose rows to evaluate")
+    parser.add_argument("--study", choices=sorted(STUDIES), help="the study whose rows to evaluate")
     parser.add_argument("--policy", help="one row's policy name (see policies())")
-    parser.add_argument("--all", action="store_true", help="every row of --task")
+    parser.add_argument("--all", action="store_true", help="every row of --study")
     parser.add_argument("--workers", type=int, default=None, help="process-pool workers")
     parser.add_argument("--seeds", type=int, nargs="*", default=None, help="override the seeds")
     parser.add_argument("--episodes", type=int, default=None, help="override the episodes")
@@ -372,27 +499,27 @@ def main(argv: list[str] | None = None) -> int:
         "--cost", action="store_true", help="print ms per control step of each kind"
     )
     args = parser.parse_args(argv)
-    if args.task:
-        names = list(policies(args.task)) if args.all else [args.policy]
+    if args.study:
+        names = list(policies(args.study)) if args.all else [args.policy]
         if names == [None]:
-            parser.error("give --policy NAME or --all with --task")
+            parser.error("give --policy NAME or --all with --study")
         for name in names:
-            if name not in policies(args.task):
-                parser.error(f"unknown policy {name!r}; choose from {sorted(policies(args.task))}")
-            run(args.task, name, args.workers, args.seeds, args.episodes)
+            if name not in policies(args.study):
+                parser.error(f"unknown policy {name!r}; choose from {sorted(policies(args.study))}")
+            run(args.study, name, args.workers, args.seeds, args.episodes)
     if args.summary:
         text = summary()
         (ROOT / RESULTS).mkdir(parents=True, exist_ok=True)
         (ROOT / RESULTS / "summary.md").write_text(text)
         print(text)
     if args.cost:
-        costs = {task: inference_cost(task) for task in TASKS}
+        costs = {study: inference_cost(study) for study in STUDIES}
         costs["load_average"] = os.getloadavg()[0]
         (ROOT / RESULTS).mkdir(parents=True, exist_ok=True)
         (ROOT / COST).write_text(json.dumps(costs, indent=2) + "\n")
         print(json.dumps(costs, indent=2))
-    if not (args.task or args.summary or args.cost):
-        parser.error("nothing to do: give --task, --summary or --cost")
+    if not (args.study or args.summary or args.cost):
+        parser.error("nothing to do: give --study, --summary or --cost")
     return 0
 
 

@@ -318,6 +318,27 @@ def test_retraining_configs_are_up_to_date():
     assert out.returncode == 0, out.stdout + out.stderr
 
 
+def test_every_retraining_config_is_a_row_of_one_study():
+    """The side-by-side evaluation covers every retraining config once, and every retrained row it
+    evaluates has its config and paper config (so no run is trained and never compared)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import retrained
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    rows = {}
+    for study, spec in retrained.STUDIES.items():
+        assert (ROOT / spec.paper).exists(), spec.paper
+        for name, row in retrained.policies(study).items():
+            if row.variant is None:
+                continue
+            assert name not in rows, f"{name} is a row of {rows[name]} and of {study}"
+            rows[name] = study
+            assert row.checkpoint == f"{retrained.RETRAINED}/{name}.pt"
+    configs = {p.stem for p in (ROOT / "configs" / "retrained").glob("*.yaml")}
+    assert configs == set(rows), (sorted(configs - set(rows)), sorted(set(rows) - configs))
+
+
 def test_recurrent_qmix_acts_as_it_learns(tmp_path):
     """The recurrent agent's state travels through the env (primer, is_init) and the Q values of
     a rollout in step mode equal the loss's unroll of the same episodes; the runner evaluates it."""
