@@ -55,6 +55,8 @@ Example:
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 from torch import nn
 
@@ -192,7 +194,8 @@ def executed_actions(td, g, classes: int | None = None) -> torch.Tensor:
 def model_dtype(model: TransitionModel) -> torch.dtype | None:
     """The floating dtype a model computes in (its first floating parameter or buffer), or ``None``
     for a model with no floating tensors (it works in any dtype)."""
-    for tensor in (*model.parameters(), *model.buffers()):
+    # lazily: the first floating tensor ends the walk (the filter asks at every step)
+    for tensor in itertools.chain(model.parameters(), model.buffers()):
         if tensor.is_floating_point():
             return tensor.dtype
     return None
