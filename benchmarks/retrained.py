@@ -6,7 +6,9 @@ experiment runner with the paper config of that policy (its seeds, episodes and 
 Every retrained variant runs ``undelayed`` and ``stale`` (it reads the delayed view as trained); the
 DR variants also behind the plug-in GRU-Kalman filter. Variants: DR (the randomised channel), DR + H
 (+ 9 delayed observations and the block ages), DR + H + KD (+ distillation from the delay-free
-policy).
+policy). *Decision*: the filter goes in front of the DR variants only, because they read the plain
+view that the filter replaces; the H variants read a window of delayed views and the block ages,
+which an estimate of the present would contradict.
 
 * ``mpe_simple_spread_v3_qmix_rnn``, ``mpe_simple_tag_v3_pretrained_prey_qmix_rnn``: the recurrent
   QMIX policies of RDC's recipe, 8 seeds x 160 episodes (RDC's test size); variants trained on

@@ -146,6 +146,8 @@ def test_relative_block_packets_in_absolute_frame_and_view_in_observed_frame():
     [
         (Block("a", (Segment(1, 2),)), Block("b", (Segment(3, 2, anchor=5),))),  # contiguous, equal
         (Block("a", (Segment(4, 1),)), Block("b", (Segment(1, 2, anchor=5), Segment(7, 1)))),
+        # a contiguous range listed out of feature order (VMAS balance's blocks)
+        (Block("a", (Segment(3, 2),)), Block("b", (Segment(1, 2, anchor=5),))),
     ],
 )
 def test_layout_fast_paths_match_the_index_form(blocks):
