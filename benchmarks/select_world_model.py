@@ -36,21 +36,14 @@ import yaml
 
 from torchrl_delay.config import config_to_dict, load_config
 from torchrl_delay.experiments import ExperimentConfig
-from torchrl_delay.experiments.runner import run_experiment, summarise
+from torchrl_delay.experiments.runner import GRID_FIELDS, run_experiment, summarise
 from torchrl_delay.experiments.sweeps import recovery_by_delay
 
-#: The fields that make a finished run of the work folder the run this selection needs.
 FINGERPRINT = "world_model.sha256"  # beside a run's results: the weights it ran with
-SAME_RUN = (
-    "task",
-    "policy",
-    "world_model",
-    "methods",
-    "settings",
-    "seeds",
-    "episodes",
-    "max_steps",
-)
+#: The config fields that do not change a run's numbers (where it runs, what it is called and
+#: logs); every other field, the filter options included, must equal the finished run's, and the
+#: world model is compared by its weights (:func:`fingerprint`).
+NOT_RESULTS = (*GRID_FIELDS, "run", "out_dir", "cells_dir", "resume", "wandb", "world_model")
 
 
 def reuse(cfg: ExperimentConfig) -> list[dict] | None:
@@ -65,8 +58,9 @@ def reuse(cfg: ExperimentConfig) -> list[dict] | None:
     except (OSError, ValueError):
         return None
     wanted = config_to_dict(cfg)
-    same = [recorded.get(k) == wanted.get(k) for k in SAME_RUN if k != "world_model"]
-    if not (all(same) and rows and weights == fingerprint(cfg.world_model)):
+    keys = (set(recorded) | set(wanted)) - set(NOT_RESULTS)
+    same = all(recorded.get(k) == wanted.get(k) for k in keys)
+    if not (same and rows and weights == fingerprint(cfg.world_model)):
         return None
     for row in rows:
         row["mean_return"] = float(row["mean_return"])
