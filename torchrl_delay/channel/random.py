@@ -134,7 +134,8 @@ class StreamRandom:
             raise ValueError(f"a per-env draw holds at most 2**24 values per env, got {inner}.")
         draw = self._draw
         self._draw += 1
-        self._sizes.append(inner)
+        if draw < 4096:  # the pattern the next step predicts from (a bounded record)
+            self._sizes.append(inner)
         run = self._run
         if run is None or run[1] != inner or not run[0] <= draw < run[0] + run[2].shape[0]:
             # a new run: this draw and the ones the previous step made next at the same size
