@@ -488,6 +488,13 @@ def test_runner_table_shows_rdc_scale_and_published_figures_on_mpe(tmp_path):
     table = (tmp_path / "balance" / "table.md").read_text()
     assert "RDC" not in table and "(213.0)" not in table
     assert "| fixed:6 | 29.00 ± 1.41 | 49.00 ± 1.41 |" in table
+    # a policy evaluated on its own delayed view only (a retrained one): no empty ρ column
+    only_stale = [r for r in rows if r["method"] != "gru_kalman"]
+    _write_run(tmp_path / "own", {**config, "methods": ["undelayed", "stale"]}, only_stale)
+    runner.rewrite_outputs(tmp_path / "own")
+    table = (tmp_path / "own" / "table.md").read_text()
+    assert "| setting | stale | RDC oracle | RDC best | ρ RDC |" in table
+    assert "| fixed:6 | 29.00 ± 1.41 (87.0) | 84.50 | 182.90 |" in table
 
 
 def test_horizon_table_gives_rho_per_horizon_and_rdc_beside(tmp_path):

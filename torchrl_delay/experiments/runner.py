@@ -1038,8 +1038,11 @@ def _write_tables(config, rows, out_dir, elapsed, echo: bool = True) -> None:
             "",
         ]
     header = "| setting | " + " | ".join(methods) + " |"
-    if undelayed is not None and "stale" in methods:
-        comp = [m for m in methods if m != "stale"]
+    # a ρ column per method compared with stale (none when stale is the only delayed method)
+    comp = (
+        [m for m in methods if m != "stale"] if undelayed is not None and "stale" in methods else []
+    )
+    if comp:
         header += " " + " | ".join(f"ρ {m}" for m in comp) + " |"
     if ref is not None:
         header += f" {ref.label} oracle | {ref.label} best | ρ {ref.label} |"
@@ -1048,15 +1051,14 @@ def _write_tables(config, rows, out_dir, elapsed, echo: bool = True) -> None:
         name = parse_setting(s).name
         cells = [cell(*summary[(m, name)][:2]) for m in methods]
         line = f"| {name} | " + " | ".join(cells) + " |"
-        if undelayed is not None and "stale" in methods:
+        if comp:
             stale = summary[("stale", name)][0]
             noise = gap_noise(by_seed[("undelayed", "none")], by_seed[("stale", name)])
             line += (
                 " "
                 + " | ".join(
                     f"{recovery(summary[(m, name)][0], stale, undelayed[0], noise):.2f}"
-                    for m in methods
-                    if m != "stale"
+                    for m in comp
                 )
                 + " |"
             )
