@@ -90,8 +90,8 @@ class Study:
 
 #: the shift of the U[0, 6]-trained variants: delays 8-12
 MAX6_OUTSIDE = ("fixed:8", "fixed:10", "fixed:12")
-#: the settings outside RDC's training delays [3, 9] (rdc:6:12 reaches beyond them)
-RDC_OUTSIDE = ("fixed:0", "fixed:2", "fixed:10", "fixed:12", "rdc:6:12")
+#: the delayed settings outside RDC's training delays [3, 9] (rdc:6:12 reaches beyond them)
+RDC_OUTSIDE = ("fixed:2", "fixed:10", "fixed:12", "rdc:6:12")
 WEAK_SETTINGS = (*FIXED, "uniform:3:9", "uniform:6:12", "fixed:6+ge:0.3:4", "fixed:6+noise:0.1")
 WEAK_TRAININGS = (
     Training("", "", filtered=True),
@@ -286,7 +286,8 @@ def study_table(study: str) -> str:
         "returns (nan: the delay's cost is within the paired noise). Column suffixes name the "
         "training delays: "
         + "; ".join(
-            f"'{tr.label.strip()}' `*{tr.suffix}`"
+            f"'{tr.label.strip()}' "
+            + (f"`*{tr.suffix}`" if tr.suffix else "(no suffix)")
             + (f" (outside: {', '.join(tr.outside)})" if tr.outside else "")
             for tr in st.trainings
             if tr.label
@@ -433,7 +434,10 @@ def headline(appendix: bool) -> str:
             return LABELS[r.variant] + r.training.label
 
         def mean_rho(name: str, method: str, settings, ref=ref, runs=runs) -> float:
-            return statistics.fmean(_rho(runs, name, method, s, ref) for s in settings)
+            """Mean ρ over ``settings`` where it is defined (NaN where the cost is noise)."""
+            values = [_rho(runs, name, method, s, ref) for s in settings]
+            finite = [v for v in values if not math.isnan(v)]
+            return statistics.fmean(finite) if finite else math.nan
 
         shifted = []
         for tr in st.trainings:
