@@ -320,15 +320,19 @@ class GroupLayout:
         object.__setattr__(
             self, "_comm_slice", slice(lo, lo + len(comm_index)) if contiguous else None
         )
-        # a permutation of a contiguous range (blocks listed out of feature order): writing the
-        # communicated features back is one reorder and one slice write, not a scatter
+        # the communicated features filling one contiguous range, in feature order or permuted
+        # (blocks listed out of feature order): writing them back is one slice write (after one
+        # reorder when permuted), not a scatter. (range, order in comm or None: the identity)
         lo = min(comm_index) if comm_index else 0
-        permuted = sorted(comm_index) == list(range(lo, lo + len(comm_index)))
+        in_range = sorted(comm_index) == list(range(lo, lo + len(comm_index)))
         object.__setattr__(
             self,
             "_comm_range",
-            (slice(lo, lo + len(comm_index)), torch.argsort(self.comm_index))
-            if permuted and not contiguous
+            (
+                slice(lo, lo + len(comm_index)),
+                None if contiguous else torch.argsort(self.comm_index),
+            )
+            if in_range
             else None,
         )
         sizes = {b.size for b in self.blocks}
@@ -378,16 +382,17 @@ class GroupLayout:
     # ------------------------------------------------------------------ frames
     def _device_index(self, device: torch.device) -> tuple[torch.Tensor, ...]:
         """``(comm_index, anchor, relative, sign, range order)`` on ``device``, built once per
-        device (the last: where each feature of a permuted range comes from in ``comm``)."""
+        device (the last: where each feature of a permuted range comes from in ``comm``; ``None``
+        when the range is in feature order or there is none)."""
         cache = self._index_cache
         if device not in cache:
-            order = self._comm_range[1] if self._comm_range is not None else self.comm_index
+            order = None if self._comm_range is None else self._comm_range[1]
             cache[device] = (
                 self.comm_index.to(device),
                 self.comm_anchor.clamp_min(0).to(device),
                 (self.comm_anchor >= 0).to(device),
                 self.comm_sign.to(device),
-                order.to(device),
+                None if order is None else order.to(device),
             )
         return cache[device]
 
@@ -400,16 +405,14 @@ class GroupLayout:
 
     def with_comm(self, obs: torch.Tensor, comm: torch.Tensor) -> torch.Tensor:
         """A copy of ``obs`` ``[..., F]`` whose communicated features are ``comm`` ``[..., C]``."""
-        if self._comm_slice is not None:
-            out = obs.clone()
-            out[..., self._comm_slice] = comm
-            return out
-        if self._comm_range is not None:
-            where, _ = self._comm_range
-            out = obs.clone()
-            out[..., where] = comm.index_select(-1, self._device_index(obs.device)[4])
-            return out
-        return obs.index_copy(-1, self._device_index(obs.device)[0], comm.to(obs.dtype))
+        index = self._device_index(obs.device)
+        if self._comm_range is None:
+            return obs.index_copy(-1, index[0], comm.to(obs.dtype))
+        out = obs.clone()
+        out[..., self._comm_range[0]] = (
+            comm if index[4] is None else comm.index_select(-1, index[4])
+        )
+        return out
 
     def block_features(self, x: torch.Tensor) -> torch.Tensor:
         """Per-block values ``[..., K]`` repeated over each block's features ``[..., C]``."""
