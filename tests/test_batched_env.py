@@ -144,3 +144,46 @@ def test_consecutive_seeds_give_disjoint_episodes():
     for i in range(4):
         for j in range(4):
             assert not torch.equal(a[i], b[j])
+
+
+@pytest.mark.parametrize(
+    "scenario,conf,groups",
+    [
+        ("Walker2d", "2x3", {"agent": ["agent_0", "agent_1"]}),  # the gather of qpos / qvel
+        ("Reacher", "2x1", {"agent_0": ["agent_0"], "agent_1": ["agent_1"]}),  # MaMuJoCo's builder
+        ("InvertedPendulum", None, {"agent": ["agent_0"]}),  # one agent: the env's observation
+    ],
+)
+def test_mamujoco_fast_path_equals_pettingzoo_parallel_api(scenario, conf, groups):
+    # Stepping the single-agent MuJoCo env directly must replay MaMuJoCo's ParallelEnv exactly
+    # (observations, rewards, terminations and the time limit) over several episodes.
+    mamujoco = pytest.importorskip("gymnasium_robotics").mamujoco_v1
+    from torchrl_delay.envs.batched import MaMuJoCoInstance
+
+    kwargs = {"agent_obsk": 1} if conf else {}
+
+    def env(instance_cls):
+        return MultiAgentBatchEnv(
+            [
+                instance_cls(mamujoco.parallel_env(scenario, conf, max_episode_steps=9, **kwargs))
+                for _ in range(3)
+            ],
+            groups,
+        )
+
+    fast, reference = env(MaMuJoCoInstance), env(ParallelEnvInstance)
+    if scenario == "Walker2d":  # the plain-selection observation took the gather path
+        fast.reset()
+        assert all(i._gather is not None for i in fast.instances)
+    fast.set_seed(2)
+    reference.set_seed(2)
+    torch.manual_seed(0)
+    a = fast.rollout(25, break_when_any_done=False)
+    torch.manual_seed(0)
+    b = reference.rollout(25, break_when_any_done=False)
+    assert (a == b).all()
+    assert a["next", "done"].sum() >= 3 * 2  # at least two episode ends per instance
+    group = next(iter(groups))
+    assert a["next", group, "reward"].abs().sum() > 0
+    if scenario == "InvertedPendulum":  # random actions topple it before the time limit
+        assert a["next", "terminated"].any()

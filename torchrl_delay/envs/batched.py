@@ -18,9 +18,11 @@ the flagged instances; stepping an instance whose episode has ended without rese
 Instances implement the small :class:`AgentInstance` protocol: :class:`ParallelEnvInstance` adapts
 any PettingZoo ``ParallelEnv``; :class:`MPEInstance` steps an mpe2 ``raw_env``'s world directly
 (what its AEC ``step`` does once per cycle, minus the agent-by-agent bookkeeping: about 2x faster,
-checked equal to the PettingZoo API in the tests). Agents driven by a fixed *scripted* policy (the
-prey of ``simple_tag``) act inside the instance: they have no action or reward entry, but their
-observation is reported under their group (``scripted_group_map``) for analysis.
+checked equal to the PettingZoo API in the tests); :class:`MaMuJoCoInstance` does the same for a
+MaMuJoCo ``parallel_env``, stepping its single-agent MuJoCo env directly. Agents driven by a fixed
+*scripted* policy (the prey of ``simple_tag``) act inside the instance: they have no action or
+reward entry, but their observation is reported under their group (``scripted_group_map``) for
+analysis.
 
 Seeding: ``set_seed(s)`` makes the next reset of instance ``i`` use the ``i``-th seed spawned from
 ``numpy.random.SeedSequence(s)``; later resets continue each instance's own generator, so a seeded env
@@ -45,6 +47,7 @@ Example:
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from types import SimpleNamespace
 from typing import Protocol
 
 import numpy as np
@@ -56,6 +59,7 @@ from torchrl.envs import EnvBase
 __all__ = [
     "AgentInstance",
     "MPEInstance",
+    "MaMuJoCoInstance",
     "MultiAgentBatchEnv",
     "ParallelEnvInstance",
     "flee_action",
@@ -182,6 +186,142 @@ class MPEInstance:
         terminated = bool(env.scenario.is_terminal(env.world))
         truncated = not terminated and env.steps >= env.max_cycles
         return self._observe(), [env.rewards[a] for a in self.agents], terminated, truncated
+
+
+class MaMuJoCoInstance:
+    """A MaMuJoCo ``parallel_env`` stepped through its single-agent MuJoCo env directly.
+
+    Does per step what ``MultiAgentMujocoEnv.step`` does through its wrappers: the agents' actions
+    scattered into the global action (an index array computed once from MaMuJoCo's own
+    ``map_local_actions_to_global_action``), the *unwrapped* single-agent ``step`` (the same MuJoCo
+    calls, rewards and termination), the time limit of its ``TimeLimit`` wrapper counted here, and
+    every agent's observation. When an agent's observation is a plain selection of ``qpos`` /
+    ``qvel`` / ``qfrc_actuator`` entries (Walker2d, HalfCheetah, Hopper, ...), it is one gather from
+    those arrays, checked against MaMuJoCo's ``build_obs`` at the first reset; otherwise (extra
+    observation functions, body quantities: Reacher, Ant) each agent's observation comes from
+    MaMuJoCo's own builder. Single-agent scenarios (no ``agent_obsk``) see the env's observation.
+
+    *Decision*: the PettingZoo layer (per-step dicts, the action mapping's asserts, ``build_obs``'s
+    list building) and the Gymnasium wrappers cost more than MuJoCo's own step on Walker2d; this
+    replays them exactly (checked equal to :class:`ParallelEnvInstance` in the tests) at about half
+    the Python cost per step. The PassiveEnvChecker and OrderEnforcing wrappers only check the first
+    call and the call order, which :class:`MultiAgentBatchEnv` guarantees.
+
+    Args:
+        env: ``gymnasium_robotics.mamujoco_v1.parallel_env(scenario, agent_conf, ...)``.
+
+    Example:
+        >>> from gymnasium_robotics import mamujoco_v1
+        >>> from torchrl_delay.envs.batched import MaMuJoCoInstance, MultiAgentBatchEnv
+        >>> make = lambda: MaMuJoCoInstance(mamujoco_v1.parallel_env("Walker2d", "2x3"))
+        >>> env = MultiAgentBatchEnv([make(), make()], {"agent": ["agent_0", "agent_1"]}, seed=0)
+        >>> env.rollout(5)["next", "agent", "observation"].shape
+        torch.Size([2, 5, 2, 12])
+    """
+
+    def __init__(self, env) -> None:
+        self.env = env
+        self.agents = list(env.possible_agents)
+        self.scripted_agents = []
+        self._single = env.single_agent_env.unwrapped
+        self._max_steps = _time_limit(env.single_agent_env)
+        self._steps = 0
+        self._act_index = self._action_index()
+        self._gather: list[np.ndarray] | None = None
+        self._checked = False
+
+    def observation_space(self, agent: str):
+        return self.env.observation_space(agent)
+
+    def action_space(self, agent: str):
+        return self.env.action_space(agent)
+
+    def _action_index(self) -> np.ndarray | None:
+        """Position in the global action of each entry of the agents' concatenated actions."""
+        sizes = [int(np.prod(self.env.action_space(a).shape)) for a in self.agents]
+        if self.env.agent_obsk is None:
+            return None
+        probe, start = {}, 0
+        for agent, size in zip(self.agents, sizes):
+            probe[agent] = np.arange(start, start + size, dtype=np.float64)
+            start += size
+        # global[g] = concatenated[index[g]]
+        return self.env.map_local_actions_to_global_action(probe).astype(np.int64)
+
+    def _plan_gather(self) -> list[np.ndarray] | None:
+        """Per agent, indices into ``[qpos, qvel, qfrc_actuator]`` that give its observation, or
+        ``None`` if some agent's observation is not such a selection.
+
+        MaMuJoCo's ``build_obs`` runs once on a stand-in of the data whose arrays hold each entry's
+        flat position, so its output is the indices; body quantities, or an extra observation
+        function that reads anything else, fail on the stand-in or give non-indices (``None``).
+        The caller checks the result against the real builder before using it.
+        """
+        from gymnasium_robotics.envs.multiagent_mujoco.obsk import build_obs
+
+        env, data = self.env, self._single.data
+        nq, nv = data.qpos.size, data.qvel.size
+        size = nq + 2 * nv
+        probe = SimpleNamespace(
+            qpos=np.arange(nq, dtype=np.float64),
+            qvel=nq + np.arange(nv, dtype=np.float64),
+            qfrc_actuator=nq + nv + np.arange(nv, dtype=np.float64),
+        )
+        out = []
+        for k_dict in env.k_dicts:
+            try:
+                idx = build_obs(
+                    probe, k_dict, env.local_categories, env.mujoco_globals, env.global_categories
+                )
+            except (AttributeError, TypeError, ValueError, IndexError):
+                return None
+            idx = np.asarray(idx, dtype=np.float64).reshape(-1)
+            if not (np.all(idx == np.round(idx)) and np.all((idx >= 0) & (idx < size))):
+                return None
+            out.append(idx.astype(np.int64))
+        return out
+
+    def _observe(self, single_obs: np.ndarray) -> list[np.ndarray]:
+        if self.env.agent_obsk is None:
+            return [single_obs]
+        if self._gather is not None:
+            data = self._single.data
+            flat = np.concatenate([data.qpos, data.qvel, data.qfrc_actuator])
+            return [flat[i] for i in self._gather]
+        return [self.env._get_obs_agent(i) for i in range(len(self.agents))]
+
+    def reset(self, seed: int | None) -> list[np.ndarray]:
+        observations, _ = self.env.reset(seed=seed)
+        self._steps = 0
+        if not self._checked and self.env.agent_obsk is not None:
+            # plan the gather once, and keep it only if it reproduces MaMuJoCo's own observations
+            self._checked = True
+            self._gather = self._plan_gather()
+            if self._gather is not None:
+                mine = self._observe(None)
+                if any(not np.array_equal(m, observations[a]) for m, a in zip(mine, self.agents)):
+                    self._gather = None
+        return [observations[a] for a in self.agents]
+
+    def step(self, actions: Sequence) -> tuple[list[np.ndarray], list[float], bool, bool]:
+        flat = np.concatenate([np.asarray(a, dtype=np.float64).reshape(-1) for a in actions])
+        if self._act_index is not None:
+            flat = flat[self._act_index]
+        obs, reward, terminated, truncated, _ = self._single.step(flat)
+        self._steps += 1
+        truncated = bool(truncated) or self._steps >= self._max_steps
+        reward = float(reward)
+        return self._observe(obs), [reward] * len(self.agents), bool(terminated), truncated
+
+
+def _time_limit(env) -> float:
+    """The ``max_episode_steps`` of the first ``TimeLimit`` wrapper around ``env`` (inf if none)."""
+    while env is not None:
+        limit = getattr(env, "_max_episode_steps", None)
+        if limit is not None:
+            return int(limit)
+        env = getattr(env, "env", None)
+    return float("inf")
 
 
 def flee_action(observation: np.ndarray, num_adversaries: int = 3, num_obstacles: int = 2) -> int:

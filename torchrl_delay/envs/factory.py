@@ -225,14 +225,14 @@ def _make_mamujoco(
         ) from err
     from torchrl.envs import TransformedEnv
 
-    from torchrl_delay.envs.batched import MultiAgentBatchEnv, ParallelEnvInstance
+    from torchrl_delay.envs.batched import MaMuJoCoInstance, MultiAgentBatchEnv
     from torchrl_delay.envs.transforms import ActionSmoothing
 
     kwargs = _episode_length(kwargs, "max_episode_steps")
     if agent_conf is not None:  # MaMuJoCo ignores agent_obsk for a single-agent task
         kwargs.setdefault("agent_obsk", 1)
     instances = [
-        ParallelEnvInstance(mamujoco_v1.parallel_env(scenario, agent_conf, **kwargs))
+        MaMuJoCoInstance(mamujoco_v1.parallel_env(scenario, agent_conf, **kwargs))
         for _ in range(num_envs)
     ]
     agents = instances[0].agents
