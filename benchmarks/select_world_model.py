@@ -36,14 +36,15 @@ import yaml
 
 from torchrl_delay.config import config_to_dict, load_config
 from torchrl_delay.experiments import ExperimentConfig
-from torchrl_delay.experiments.runner import GRID_FIELDS, run_experiment, summarise
+from torchrl_delay.experiments.config import EXECUTION_FIELDS
+from torchrl_delay.experiments.runner import run_experiment, summarise
 from torchrl_delay.experiments.sweeps import recovery_by_delay
 
 FINGERPRINT = "world_model.sha256"  # beside a run's results: the weights it ran with
 #: The config fields that do not change a run's numbers (where it runs, what it is called and
 #: logs); every other field, the filter options included, must equal the finished run's, and the
 #: world model is compared by its weights (:func:`fingerprint`).
-NOT_RESULTS = (*GRID_FIELDS, "run", "out_dir", "cells_dir", "resume", "wandb", "world_model")
+NOT_RESULTS = (*sorted(EXECUTION_FIELDS), "world_model")
 
 
 def reuse(cfg: ExperimentConfig) -> list[dict] | None:

@@ -187,3 +187,60 @@ def test_mamujoco_fast_path_equals_pettingzoo_parallel_api(scenario, conf, group
     assert a["next", group, "reward"].abs().sum() > 0
     if scenario == "InvertedPendulum":  # random actions topple it before the time limit
         assert a["next", "terminated"].any()
+
+
+def _deterministic_policy(td):
+    right = td["agent", "observation"][..., 4] > 0  # toward the first landmark, along x
+    return td.set(("agent", "action"), 1 + right.long())
+
+
+def test_seed_segments_replay_each_seeds_own_env():
+    # seed_segments: each segment of the batch replays its seed's own env, base env (instance
+    # resets) and random transforms (delays, losses, observation noise) alike
+    from torchrl_delay.channel import (
+        DelayChannel,
+        GilbertElliottLoss,
+        ObservationNoise,
+        UniformDelay,
+    )
+    from torchrl_delay.layouts import get_layout
+    from torchrl_delay.seeding import SeededTransformedEnv, seed_segments
+
+    layout = get_layout("mpe/simple_spread_v3")
+
+    def make(n):
+        return SeededTransformedEnv(
+            make_env("mpe/simple_spread_v3", num_envs=n, max_steps=6),
+            [
+                ObservationNoise(layout, 0.2),
+                DelayChannel(
+                    layout, UniformDelay(0, 5), GilbertElliottLoss.from_rate(0.3, mean_burst=2.0)
+                ),
+            ],
+        )
+
+    seeds = [3, 5, 8]
+    both = make(2 * len(seeds))
+    seed_segments(both, seeds)
+    together = both.rollout(14, _deterministic_policy, break_when_any_done=False)
+    for k, seed in enumerate(seeds):
+        alone = make(2)
+        alone.set_seed(seed)
+        own = alone.rollout(14, _deterministic_policy, break_when_any_done=False)
+        assert (together[2 * k : 2 * k + 2] == own).all(), seed
+    first, second = together[0:2], together[2:4]
+    assert not torch.equal(
+        first["next", "agent", "observation"], second["next", "agent", "observation"]
+    )
+    with pytest.raises(ValueError, match="equal segments"):
+        seed_segments(make(4), [1, 2, 3])
+
+
+def test_an_env_without_segment_seeds_is_refused():
+    from torchrl_delay.seeding import seed_segments, supports_seed_segments
+
+    env = make_env("vmas/balance", num_envs=2)
+    assert not supports_seed_segments(env)
+    assert supports_seed_segments(make_env("mpe/simple_spread_v3", num_envs=2))
+    with pytest.raises(ValueError, match="cannot be seeded by segments"):
+        seed_segments(env, [0, 1])

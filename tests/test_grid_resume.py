@@ -35,6 +35,7 @@ TINY = {
     "episodes": 2,
     "max_steps": 5,
     "progress": False,
+    "seed_batch": 1,  # one job per unit of work: these tests count and interrupt single jobs
 }
 #: jobs of TINY: per seed one undelayed, then 3 settings x 2 methods
 N_JOBS = 2 * (1 + 3 * 2)
@@ -232,7 +233,7 @@ def test_an_interrupted_grid_resumes_with_the_remaining_jobs(tmp_path, evaluatio
 
     monkeypatch.setattr(runner._Context, "evaluate", evaluate)
     ran = []
-    monkeypatch.setattr(runner, "_run_job", _recording(runner._run_job, ran))
+    monkeypatch.setattr(runner, "_run_batch", _recording(runner._run_batch, ran))
     run_experiment({**TINY, "out_dir": str(out)})
     jobs = [(m, s.name, seed) for m, s, seed in runner._jobs(TINY)]
     assert ran == jobs[k:], "only the jobs not finished before run, in job order"
@@ -240,10 +241,10 @@ def test_an_interrupted_grid_resumes_with_the_remaining_jobs(tmp_path, evaluatio
     assert _table(out) == _table(reference)
 
 
-def _recording(run_job, ran: list):
-    def record(run, job):
-        ran.append((job[0], job[1].name, job[2]))
-        return run_job(run, job)
+def _recording(run_batch, ran: list):
+    def record(run, batch):
+        ran.extend((job[0], job[1].name, job[2]) for job in batch)
+        return run_batch(run, batch)
 
     return record
 
@@ -389,3 +390,63 @@ def test_a_failing_job_keeps_the_results_finished_before(tmp_path):
             on_result=lambda j, r: stored.append(j),
         )
     assert stored == [1]
+
+
+#: a task whose envs can be seeded by segments (MultiAgentBatchEnv), with a recurrent policy and
+#: every filter, noise and loss (Tag against the pretrained prey: an env factory of its own)
+SEGMENTED = {
+    "methods": ["undelayed", "stale", "kinematic", "gru_kalman"],
+    "settings": ["fixed:4", "uniform:1:5+ge:0.2:2+noise:0.1"],
+    "seeds": [0, 1, 2],
+    "episodes": 3,
+    "max_steps": 8,
+    "progress": False,
+}
+
+
+def _segmented_config() -> dict:
+    import yaml
+
+    with open("configs/paper/mpe_simple_tag_v3_pretrained_prey_qmix_rnn.yaml") as f:
+        return {**yaml.safe_load(f), **SEGMENTED}
+
+
+@pytest.mark.skipif(
+    not os.path.exists("artifacts/policies/qmix_rnn_mpe_simple_tag_v3_pretrained_prey.pt"),
+    reason="needs the recurrent Tag policy",
+)
+def test_seeds_batched_in_one_env_give_each_seeds_own_numbers(tmp_path, monkeypatch):
+    """seed_batch: the seeds of one (method, setting) run in one env of seeds x episodes
+    instances (one roll-out per batch), and every row equals the row of that seed run alone."""
+    rollouts = []
+    rollout_returns = runner._Context._rollout_returns
+
+    def counted(self, method, setting, seeds):
+        rollouts.append((method, setting.name, tuple(seeds)))
+        return rollout_returns(self, method, setting, seeds)
+
+    monkeypatch.setattr(runner._Context, "_rollout_returns", counted)
+    config = _segmented_config()
+    alone = run_experiment({**config, "seed_batch": 1, "out_dir": str(tmp_path / "alone")})
+    assert len(rollouts) == len(alone) == 3 * (1 + 2 * 3)
+    rollouts.clear()
+    batched = run_experiment({**config, "seed_batch": 2, "out_dir": str(tmp_path / "batched")})
+    assert rollouts[:2] == [("undelayed", "none", (0, 1)), ("stale", "fixed:4", (0, 1))]
+    assert len(rollouts) == 2 * (1 + 2 * 3), "one roll-out per batch: seeds (0, 1), then (2,)"
+    assert _csv(tmp_path / "batched") == _csv(tmp_path / "alone")
+    assert {r["method"] for r in batched} == set(SEGMENTED["methods"])
+    # the seeds differ: equal rows would not show that each segment got its own seed
+    by_seed = {
+        seed: tuple((r["mean_return"], r["std_return"]) for r in batched if r["seed"] == seed)
+        for seed in SEGMENTED["seeds"]
+    }
+    assert len(set(by_seed.values())) == len(by_seed)
+
+
+@needs_policy
+def test_an_env_that_cannot_be_seeded_by_segments_runs_a_batch_seed_by_seed(tmp_path, evaluations):
+    # VMAS draws every env's reset from torch's global RNG: a batch of seeds runs one by one
+    rows = run_experiment({**TINY, "seed_batch": 2, "out_dir": str(tmp_path / "b")})
+    assert sorted(evaluations) == sorted((r["method"], r["setting"], r["seed"]) for r in rows)
+    run_experiment({**TINY, "out_dir": str(tmp_path / "a")})
+    assert _csv(tmp_path / "a") == _csv(tmp_path / "b")

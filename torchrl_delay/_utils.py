@@ -77,8 +77,12 @@ def key_tuple(key: NestedKey) -> tuple[str, ...]:
     return (key,) if isinstance(key, str) else tuple(key)
 
 
-def derive_seed(seed: int, salt: int) -> int:
-    """A 63-bit seed derived from ``seed`` and a per-transform ``salt`` (SplitMix64 finaliser)."""
+def derive_seed(seed: int | tuple[int, ...], salt: int) -> int | tuple[int, ...]:
+    """A 63-bit seed derived from ``seed`` and a per-transform ``salt`` (SplitMix64 finaliser);
+    segment seeds (a tuple, one seed per segment of a batch: :func:`torchrl_delay.seeding.seed_segments`)
+    give the tuple of their derived seeds."""
+    if isinstance(seed, tuple):
+        return tuple(derive_seed(s, salt) for s in seed)
     z = (int(seed) * 0x9E3779B97F4A7C15 + salt) & 0xFFFFFFFFFFFFFFFF
     z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
     z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF

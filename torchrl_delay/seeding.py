@@ -54,6 +54,7 @@ Example:
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 
 import torch
 from torchrl.envs import EnvBase
@@ -61,7 +62,13 @@ from torchrl.envs.transforms import Compose, Transform, TransformedEnv
 
 from torchrl_delay._utils import check_int, derive_seed, iter_transforms
 
-__all__ = ["SeededTransform", "SeededTransformedEnv", "seed_transforms"]
+__all__ = [
+    "SeededTransform",
+    "SeededTransformedEnv",
+    "seed_segments",
+    "seed_transforms",
+    "supports_seed_segments",
+]
 
 
 class SeededTransform(Transform):
@@ -112,16 +119,17 @@ class SeededTransform(Transform):
         )
 
     @property
-    def seed(self) -> int:
-        """The transform's current seed (without one given, drawn from torch's global RNG when first
-        needed: at the first reset)."""
+    def seed(self) -> int | tuple[int, ...]:
+        """The transform's current seed, or its segment seeds (:func:`seed_segments`); without one
+        given, drawn from torch's global RNG when first needed: at the first reset."""
         if self._seed is None:
             self._seed = int(torch.randint(0, 2**62, (), generator=None))
         return self._seed
 
-    def set_seed(self, seed: int) -> None:
-        """Restart the transform's random streams from ``seed`` (at its next reset or step)."""
-        self._seed = check_int(seed, "seed", type(self).__name__)
+    def set_seed(self, seed: int | Sequence[int]) -> None:
+        """Restart the transform's random streams from ``seed`` (at its next reset or step); a
+        sequence of seeds is segment seeds, one per equal segment of the batch (:func:`seed_segments`)."""
+        self._seed = _check_seeds(seed, type(self).__name__)
         self._seeded = True
         self.seed_version += 1
 
@@ -135,17 +143,89 @@ def _container_env(transform: Transform) -> EnvBase | None:
     return node
 
 
-def seed_transforms(env: EnvBase, seed: int) -> int:
-    """Seed every :class:`SeededTransform` of ``env`` (nested ``TransformedEnv`` layers included).
+def _check_seeds(seed: int | Sequence[int], owner: str) -> int | tuple[int, ...]:
+    """A seed, or segment seeds as a non-empty tuple, each checked by ``check_int``."""
+    if isinstance(seed, Sequence) and not isinstance(seed, str):
+        if not seed:
+            raise ValueError(f"{owner}: segment seeds must list at least one seed.")
+        return tuple(check_int(s, "seed", owner) for s in seed)
+    return check_int(seed, "seed", owner)
+
+
+def seed_transforms(env: EnvBase, seed: int | Sequence[int]) -> int:
+    """Seed every :class:`SeededTransform` of ``env`` (nested ``TransformedEnv`` layers included);
+    a sequence of seeds is segment seeds (:func:`seed_segments`).
 
     The base env is not touched (``env.set_seed`` does that). Returns the number of transforms seeded.
     """
+    seed = _check_seeds(seed, "seed_transforms")
     count = 0
     for t in iter_transforms(env):
         if isinstance(t, SeededTransform):
             t.set_seed(derive_seed(seed, t.seed_salt))
             count += 1
     return count
+
+
+def _base_of(env: EnvBase) -> EnvBase:
+    """The env under every ``TransformedEnv`` layer of ``env``."""
+    while isinstance(env, TransformedEnv):
+        env = env.base_env
+    return env
+
+
+def supports_seed_segments(env: EnvBase) -> bool:
+    """Whether ``env``'s base env can be seeded by segments (it has ``set_segment_seeds``, as
+    :class:`~torchrl_delay.envs.batched.MultiAgentBatchEnv` does)."""
+    return callable(getattr(_base_of(env), "set_segment_seeds", None))
+
+
+def seed_segments(env: EnvBase, seeds: Sequence[int]) -> None:
+    """Seed ``env`` as ``len(seeds)`` equal segments of its batch: segment ``k`` (envs ``k * N / B`` to
+    ``(k + 1) * N / B - 1``) replays, env by env, an env of batch ``[N / B]`` given
+    ``set_seed(seeds[k])``, base env and random transforms alike.
+
+    This is what lets one batched roll-out stand for several seeds' runs (the experiment runner's
+    ``seed_batch``): each segment's numbers are the ones its seed's own run gives, as long as the
+    base env's instances are independent of each other (``set_segment_seeds``) and the transforms
+    draw from per-env streams (:class:`~torchrl_delay.channel.random.StreamRandom`).
+
+    Raises:
+        ValueError: if the base env cannot be seeded by segments (a VMAS env draws its resets from
+            torch's global RNG for the whole batch), or the batch does not split into equal segments.
+
+    Example:
+        >>> from torchrl_delay.envs import make_env
+        >>> from torchrl_delay.channel import DelayChannel, UniformDelay
+        >>> from torchrl_delay.layouts import get_layout
+        >>> def make(n):
+        ...     channel = DelayChannel(get_layout("mpe/simple_spread_v3"), UniformDelay(0, 6))
+        ...     return SeededTransformedEnv(make_env("mpe/simple_spread_v3", num_envs=n), channel)
+        >>> def policy(td):  # deterministic: move right when the first landmark is to the right
+        ...     right = td["agent", "observation"][..., 4] > 0
+        ...     return td.set(("agent", "action"), 1 + right.long())
+        >>> alone = make(2)
+        >>> _ = alone.set_seed(5)
+        >>> both = make(4)
+        >>> seed_segments(both, [3, 5])
+        >>> a, b = alone.rollout(6, policy), both.rollout(6, policy)
+        >>> bool((b[2:] == a).all())  # the second segment is seed 5's own run
+        True
+    """
+    seeds = _check_seeds(list(seeds), "seed_segments")
+    base = _base_of(env)
+    if not supports_seed_segments(env):
+        raise ValueError(
+            f"{type(base).__name__} cannot be seeded by segments (it has no set_segment_seeds): run "
+            "each seed in its own env with env.set_seed(seed)."
+        )
+    n = env.batch_size.numel() if env.batch_size else 1
+    if n % len(seeds):
+        raise ValueError(
+            f"{len(seeds)} segment seeds cannot split a batch of {n} envs into equal segments."
+        )
+    base.set_segment_seeds(seeds)
+    seed_transforms(env, seeds)
 
 
 class SeededTransformedEnv(TransformedEnv):

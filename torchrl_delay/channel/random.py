@@ -34,6 +34,11 @@ Example:
     >>> other.begin(torch.tensor([1, 1, 1, 1, 1]))
     >>> torch.equal(other.rand((5, 2))[:3], u)  # env n's numbers do not depend on the batch
     True
+    >>> segments = StreamRandom(seed=(7, 0), n_envs=6, device=torch.device("cpu"))  # segment seeds
+    >>> segments.new_episode(torch.ones(6, dtype=torch.bool))
+    >>> segments.begin(torch.ones(6, dtype=torch.long))
+    >>> torch.equal(segments.rand((6, 2))[3:], u)  # the second segment replays seed 0's 3 envs
+    True
 """
 
 from __future__ import annotations
@@ -72,7 +77,10 @@ class StreamRandom:
     """Counter-based uniform and normal draws, one independent stream per environment.
 
     Args:
-        seed: the stream's seed (any Python int; 64 bits are used).
+        seed: the stream's seed (any Python int; 64 bits are used), or *segment seeds*: a tuple of
+            ``B`` seeds, one per segment of ``N / B`` consecutive environments, where env ``i``
+            of segment ``k`` draws what env ``i`` of a batch of ``N / B`` seeded ``seed[k]`` draws (so
+            several seeds' jobs run in one batch with the numbers of each seed's own run).
         n_envs: number of environments ``N`` (the leading dim of every draw).
         device: where the draws are made.
 
@@ -82,13 +90,24 @@ class StreamRandom:
     ``(seed, env, episode, step, i)`` only.
     """
 
-    def __init__(self, seed: int, n_envs: int, device: torch.device) -> None:
-        seed = int(seed) & 0xFFFFFFFFFFFFFFFF
+    def __init__(self, seed: int | tuple[int, ...], n_envs: int, device: torch.device) -> None:
+        seeds = [
+            int(s) & 0xFFFFFFFFFFFFFFFF for s in (seed if isinstance(seed, tuple) else (seed,))
+        ]
         self.n_envs = int(n_envs)
         self.device = torch.device(device)
-        base = _combine(torch.tensor(seed & _M32, dtype=torch.long), seed >> 32)
-        env = torch.arange(self.n_envs, dtype=torch.long, device=self.device)
-        self._env_key = _combine(base.to(self.device), env)  # [N]
+        if not seeds or self.n_envs % len(seeds):
+            raise ValueError(
+                f"{len(seeds)} segment seeds cannot split {self.n_envs} envs into equal segments: give "
+                "one seed per segment of the same size (or a single seed)."
+            )
+        per_segment = self.n_envs // len(seeds)
+        base = _combine(
+            torch.tensor([s & _M32 for s in seeds], dtype=torch.long),
+            torch.tensor([s >> 32 for s in seeds], dtype=torch.long),
+        ).to(self.device)
+        env = torch.arange(per_segment, dtype=torch.long, device=self.device).repeat(len(seeds))
+        self._env_key = _combine(base.repeat_interleave(per_segment), env)  # [N]
         self.episode = torch.full((self.n_envs,), -1, dtype=torch.long, device=self.device)
         self._episode_key = _combine(self._env_key, self.episode & _M32)  # [N], per episode
         self._key = self._env_key.clone()

@@ -554,5 +554,18 @@ class MultiAgentBatchEnv(EnvBase):
         if seed is None:
             self._pending_seeds = [None] * n
             return
-        children = np.random.SeedSequence(int(seed)).spawn(n)
-        self._pending_seeds = [int(c.generate_state(1)[0]) for c in children]
+        self.set_segment_seeds([seed])
+
+    def set_segment_seeds(self, seeds: Sequence[int]) -> None:
+        """Seed the instances as ``len(seeds)`` equal segments: instance ``i`` of segment ``k`` starts
+        as instance ``i`` of an env of ``N / len(seeds)`` instances seeded ``seeds[k]``
+        (:func:`torchrl_delay.seeding.seed_segments`)."""
+        n = self.batch_size[0]
+        if not seeds or n % len(seeds):
+            raise ValueError(f"{len(seeds)} segment seeds cannot split {n} instances equally.")
+        per_segment = n // len(seeds)
+        self._pending_seeds = [
+            int(child.generate_state(1)[0])
+            for seed in seeds
+            for child in np.random.SeedSequence(int(seed)).spawn(per_segment)
+        ]

@@ -19,7 +19,7 @@ job order, with a progress bar over *completed* jobs on every backend:
 * ``fn`` and the jobs are pickled (``fn`` once per Ray sweep, through the object store), so they must
   be small and importable: a module-level function, or a :func:`functools.partial` of one over a small
   config. Big objects (policies, world models, calibration) are rebuilt *in the worker* by ``fn`` and
-  cached per worker process, never shipped (see the runner's ``_run_job``).
+  cached per worker process, never shipped (see the runner's ``_run_batch``).
 * Every worker runs with ``torch.set_num_threads(1)``: the jobs are the parallelism, and one intra-op
   thread per process both avoids oversubscribing the cores and keeps float reductions in the same
   order as a sequential run with one thread (the CLI's default ``--threads 1``), so identical seeds give
@@ -79,6 +79,7 @@ def map_jobs(
     describe: Callable[[J, R], str] | None = None,
     on_result: Callable[[J, R], None] | None = None,
     initial: int = 0,
+    size: Callable[[J], int] | None = None,
 ) -> list[R]:
     """``[fn(job) for job in jobs]`` on ``backend``, results in job order.
 
@@ -100,6 +101,8 @@ def map_jobs(
         initial: jobs done before (results reused, not in ``jobs``): the bar starts at
             ``initial`` of ``initial + len(jobs)``, and its rate and remaining time count only the
             jobs run here.
+        size: ``job -> int``, how many units of the bar a job counts for (default 1: e.g. the
+            runner's batch of several seeds counts as that many jobs).
 
     Raises:
         ValueError: an unknown backend, a non-positive ``workers`` or a negative ``initial``.
@@ -114,8 +117,9 @@ def map_jobs(
     jobs = list(jobs)
     # tqdm's rate (and so its remaining time) counts only the updates after ``initial``: reused
     # jobs count as done without making the rest look instantaneous
-    bar = tqdm(total=initial + len(jobs), initial=initial, disable=not progress, desc=desc)
-    advance = functools.partial(_advance, bar, describe, on_result)
+    units = [1 if size is None else int(size(job)) for job in jobs]
+    bar = tqdm(total=initial + sum(units), initial=initial, disable=not progress, desc=desc)
+    advance = functools.partial(_advance, bar, describe, on_result, size)
     try:
         if backend == "sequential" or not jobs:
             results = []
@@ -130,10 +134,10 @@ def map_jobs(
         bar.close()
 
 
-def _advance(bar: tqdm, describe, on_result, job, result) -> None:
+def _advance(bar: tqdm, describe, on_result, size, job, result) -> None:
     if on_result is not None:
         on_result(job, result)
-    bar.update(1)
+    bar.update(1 if size is None else int(size(job)))
     if describe is not None:
         bar.set_postfix_str(describe(job, result), refresh=False)
 

@@ -95,6 +95,7 @@ EXECUTION_FIELDS = frozenset(
         "progress",
         "backend",
         "workers",
+        "seed_batch",
         "ray_address",
         "ray_runtime_env",
     }
@@ -250,6 +251,12 @@ class ExperimentConfig:
     workers: int | None = option(
         None, help="process pool size / local Ray CPUs; null: os.cpu_count()"
     )
+    seed_batch: int = option(
+        8,
+        help="seeds of one (method, setting) evaluated together, in one env of seed_batch x "
+        "episodes instances where the env allows it (mpe, mamujoco; never changes a number), one "
+        "after the other otherwise (vmas); the unit of work of the pool and of resuming",
+    )
     ray_address: str | None = option(
         None, help="Ray cluster to join (auto, ray://head:10001); null: start a local instance"
     )
@@ -286,6 +293,8 @@ class ExperimentConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.gamma_kinematic <= 1.0:
             raise ValueError(f"gamma_kinematic must be in [0, 1], got {self.gamma_kinematic}")
+        if self.seed_batch < 1:
+            raise ValueError(f"seed_batch must be >= 1, got {self.seed_batch}")
         if self.workers is not None and self.workers < 1:
             raise ValueError(f"workers must be >= 1 or null, got {self.workers}")
         if self.env is None and self.task is None:

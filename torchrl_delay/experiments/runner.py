@@ -9,8 +9,15 @@ checkpoints filled in.
 Every evaluation is one batched rollout: ``episodes`` environments (the factory's batch: VMAS
 vectorised, ``SerialEnv`` otherwise) behind the method's transforms, the policy acting
 deterministically on the (delayed, possibly filtered) observation it was trained on, one episode
-each. Seeds set both the env
-and the channel (``env.set_seed`` of a :class:`~torchrl_delay.seeding.SeededTransformedEnv`), so a
+each. Up to ``seed_batch`` seeds of one (method, setting) share one rollout where the env can be
+seeded by segments (:func:`~torchrl_delay.seeding.seed_segments`: the mpe and mamujoco tasks, any
+:class:`~torchrl_delay.envs.batched.MultiAgentBatchEnv`): ``seed_batch x episodes`` environments,
+each seed's segment seeded as that seed's own run, so the fixed cost of each step of the policy,
+the filter and the channel is paid once for all of them. *Decision*: a batch's rows are the ones
+of each seed run alone (the tests check them equal), and ``seed_batch`` counts as an execution
+field; the one difference is float rounding where a matrix product over more rows sums in
+another order (measured: at most 0.002 on Walker2d returns over 200 steps with observation noise,
+none on Tag). Seeds set both the env and the channel (``env.set_seed`` of a :class:`~torchrl_delay.seeding.SeededTransformedEnv`), so a
 (method, setting, seed) triple gives the same number on every machine and backend, and every method
 of a seed faces the same delay and loss draws in every env (per-env streams: an episode that ends
 early in one env does not shift the draws of the others).
@@ -34,7 +41,7 @@ under the setting ``none``, whatever the settings; ``torchrl-delay-paper`` share
 the experiments of a task, so there it is evaluated once per seed for all of them.
 
 Backends (``backend``, see :mod:`torchrl_delay.experiments.backends`): the jobs (method, setting,
-seed) are independent, so they run ``sequential`` (default), in a local ``process`` pool of ``workers``
+seed) are independent, so their batches run ``sequential`` (default), in a local ``process`` pool of ``workers``
 processes, or as ``ray`` tasks (``ray_address``: ``None`` starts a local instance with ``workers``
 CPUs, ``"auto"`` joins a running cluster). Only the config travels: each worker builds the experiment's
 context (policy, world model, calibration rollout) once, on its first job, and caches it for the rest
@@ -100,7 +107,7 @@ from torchrl_delay.filtering.models import action_classes, known_inputs_of
 from torchrl_delay.filtering.selection import choose_from_errors, open_loop_errors, rollout_data
 from torchrl_delay.layouts import GroupLayout, ObservationLayout
 from torchrl_delay.policies import load_policy, policy_input_transforms
-from torchrl_delay.seeding import SeededTransformedEnv
+from torchrl_delay.seeding import SeededTransformedEnv, seed_segments, supports_seed_segments
 from torchrl_delay.world_model import load_world_model
 
 __all__ = [
@@ -153,6 +160,7 @@ class _Context:
             td = env.rollout(config["max_steps"], self.policy, break_when_any_done=False)
         done = td["next", "done"].reshape(*td.shape, -1).any(-1)
         self._blocks, self._choices = self._measure_blocks(td, env), {}
+        self._segments_ok: bool | None = None  # whether seeds can share one env (seed_segments)
         self.q_kinematic = {
             g.group: one_step_error(
                 self.kinematic, g, td.get(("next", *key_tuple(g.key("true_observation")))), done
@@ -269,17 +277,54 @@ class _Context:
         untouched), so that anything drawing from it gives the same draws whichever jobs a worker
         ran before: the env and the channel have their own seeded generators already.
         """
+        return self._rollout_returns(method, setting, [seed])[0]
+
+    def evaluate_seeds(
+        self, method: str, setting: DelaySetting, seeds: list[int]
+    ) -> list[torch.Tensor]:
+        """:meth:`evaluate` of each seed, in one batched roll-out where the env allows it.
+
+        An env whose base can be seeded by segments (:func:`~torchrl_delay.seeding.seed_segments`:
+        the mpe and mamujoco tasks) runs every seed's ``episodes`` in one env of
+        ``len(seeds) * episodes`` instances, segment ``k`` seeded as seed ``k``'s own run, so each
+        seed's returns are the ones :meth:`evaluate` gives (checked in the tests); any other env
+        (VMAS draws its resets from torch's global RNG for the whole batch) runs them one by one.
+        """
+        if len(seeds) == 1 or not self._seeds_by_segments():
+            return [self.evaluate(method, setting, seed) for seed in seeds]
+        return self._rollout_returns(method, setting, seeds)
+
+    def _seeds_by_segments(self) -> bool:
+        """Whether the env factory's envs can be seeded by segments (built once, at one env)."""
+        if self._segments_ok is None:
+            with torch.random.fork_rng(devices=[]):
+                probe = self.make_base(num_envs=1, seed=0, max_steps=self.config["max_steps"])
+            self._segments_ok = supports_seed_segments(probe)
+            probe.close()
+        return self._segments_ok
+
+    def _rollout_returns(
+        self, method: str, setting: DelaySetting, seeds: list[int]
+    ) -> list[torch.Tensor]:
+        """Episode returns of each seed, from one roll-out of ``len(seeds)`` segments of envs."""
         c = self.config
+        episodes = c["episodes"]
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
+            torch.manual_seed(seeds[0])
             env = SeededTransformedEnv(
-                self.make_base(num_envs=c["episodes"], seed=seed, max_steps=c["max_steps"]),
+                self.make_base(
+                    num_envs=episodes * len(seeds), seed=seeds[0], max_steps=c["max_steps"]
+                ),
                 Compose(*self.transforms(method, setting)),
             )
-            env.set_seed(seed)  # the base env and the channel's (and noise's) per-env streams
+            if len(seeds) == 1:  # the base env and the channel's (and noise's) per-env streams
+                env.set_seed(seeds[0])
+            else:
+                seed_segments(env, seeds)
             with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
                 td = env.rollout(c["max_steps"], self.policy, break_when_any_done=False)
-        return returns_from_rollout(td, self.layout)  # mean over all agents of all groups
+        returns = returns_from_rollout(td, self.layout)  # mean over all agents of all groups
+        return list(returns.split(episodes))
 
 
 def _with_transform(base: EnvBase, transform) -> TransformedEnv:
@@ -393,26 +438,53 @@ def _context(key: str, config: dict, objects: Mapping | None = None) -> _Context
     return ctx
 
 
-def _run_job(run: tuple[str, dict, dict, str], job: tuple[str, DelaySetting, int]) -> dict:
-    """One job of a run, on any backend: the results row of (method, setting, seed).
+def _batches(jobs: list[tuple[str, DelaySetting, int]], seed_batch: int) -> list[list[int]]:
+    """The positions in ``jobs`` of each batch: at most ``seed_batch`` seeds of one (method,
+    setting), in the order of each batch's first job (the runner's unit of work:
+    :meth:`_Context.evaluate_seeds`)."""
+    groups: dict[tuple[str, str], list[int]] = {}
+    for i, job in enumerate(jobs):
+        groups.setdefault((job[0], job[1].name), []).append(i)
+    batches = [
+        members[i : i + seed_batch]
+        for members in groups.values()
+        for i in range(0, len(members), seed_batch)
+    ]
+    return sorted(batches, key=lambda batch: batch[0])
+
+
+def _run_batch(run: tuple[str, dict, dict, str], batch: tuple[tuple, ...]) -> list[dict]:
+    """One batch of a run (jobs of one method and setting), on any backend: the results row of
+    each of its (method, setting, seed) jobs.
 
     ``run`` is ``(cache key, config, objects, label)`` (``objects``: what the caller passed as
     Python objects, pickled to the workers of the process and Ray backends; ``label``: the
     experiment's name in the rows, :func:`~torchrl_delay.experiments.config.experiment_label`);
-    the row holds plain floats, so it pickles back small and the same on every backend.
+    the rows hold plain floats, so they pickle back small and the same on every backend.
     """
     key, config, objects, label = run
-    method, setting, seed = job
-    returns = _context(key, config, objects).evaluate(method, setting, seed)
-    return _row(
-        label,
-        job,
-        {
-            "mean_return": returns.mean().item(),
-            "std_return": returns.std().item() if returns.numel() > 1 else 0.0,
-            "episodes": returns.numel(),
-        },
-    )
+    method, setting = batch[0][0], batch[0][1]
+    seeds = [job[2] for job in batch]
+    returns = _context(key, config, objects).evaluate_seeds(method, setting, seeds)
+    return [
+        _row(
+            label,
+            job,
+            {
+                "mean_return": r.mean().item(),
+                "std_return": r.std().item() if r.numel() > 1 else 0.0,
+                "episodes": r.numel(),
+            },
+        )
+        for job, r in zip(batch, returns, strict=True)
+    ]
+
+
+def _describe_batch(batch: tuple[tuple, ...], rows: list[dict]) -> str:
+    """The progress bar's note on a finished batch."""
+    seeds = ",".join(str(row["seed"]) for row in rows)
+    mean = statistics.fmean(row["mean_return"] for row in rows)
+    return f"{rows[0]['task']} {rows[0]['method']} {rows[0]['setting']} seeds {seeds}: {mean:.2f}"
 
 
 def _row(label: str, job: tuple[str, DelaySetting, int], result: Mapping) -> dict:
@@ -454,7 +526,7 @@ class _Run:
 
     @property
     def spec(self) -> tuple[str, dict, dict, str]:
-        """What :func:`_run_job` needs besides the job."""
+        """What :func:`_run_batch` needs besides the batch."""
         return self.key, self.numeric, self.objects, self.label
 
 
@@ -501,10 +573,10 @@ def _pool_kwargs(config: dict) -> dict:
 GRID_FIELDS = ("backend", "workers", "ray_address", "ray_runtime_env", "progress")
 
 
-def _run_grid_job(item: tuple[int, tuple, tuple]) -> dict:
-    """A job of :func:`run_grid`'s pool: ``(experiment index, its run spec, job)``."""
-    _, spec, job = item
-    return _run_job(spec, job)
+def _run_grid_batch(item: tuple[int, tuple, tuple]) -> list[dict]:
+    """A batch of :func:`run_grid`'s pool: ``(experiment index, its run spec, batch)``."""
+    _, spec, batch = item
+    return _run_batch(spec, batch)
 
 
 def run_grid(configs: Iterable[ExperimentConfig | Mapping]) -> list[list[dict]]:
@@ -547,6 +619,7 @@ def run_grid(configs: Iterable[ExperimentConfig | Mapping]) -> list[list[dict]]:
     for index, run in enumerate(runs):
         if run.store is None:
             continue
+        todo = []
         for job in run.jobs:
             path = run.store.path(job)
             if path in seen:
@@ -555,25 +628,27 @@ def run_grid(configs: Iterable[ExperimentConfig | Mapping]) -> list[list[dict]]:
             if run.config["resume"] and run.store.load(job) is not None:
                 done += 1
                 continue
-            items.append((index, run.spec, job))
+            todo.append(job)
+        for batch in _batches(todo, run.config["seed_batch"]):
+            items.append((index, run.spec, tuple(todo[i] for i in batch)))
     last = [time.perf_counter()]
 
-    def finished(item, row: dict) -> None:  # as in run_experiment: seconds add up to wall time
+    def finished(item, rows: list[dict]) -> None:  # as in run_experiment
         now = time.perf_counter()
-        runs[item[0]].store.store(item[2], row, seconds=now - last[0])
+        for job, row in zip(item[2], rows, strict=True):
+            runs[item[0]].store.store(job, row, seconds=(now - last[0]) / len(rows))
         last[0] = now
 
     try:
         map_jobs(
-            _run_grid_job,
+            _run_grid_batch,
             items,
             **_pool_kwargs(first),
             desc=f"grid of {len(runs)} experiments",
-            describe=lambda item, row: (
-                f"{row['task']} {row['method']} {row['setting']} seed {row['seed']}"
-            ),
+            describe=lambda item, rows: _describe_batch(item[2], rows),
             on_result=finished,
             initial=done,
+            size=lambda item: len(item[2]),
         )
     finally:
         for run in runs:
@@ -659,33 +734,38 @@ def run_experiment(
                 rows[i] = _row(label, job, cell["result"])
                 reused += cell["seconds"]
     todo = [i for i, row in enumerate(rows) if row is None]
+    batches = [
+        [todo[k] for k in batch]
+        for batch in _batches([jobs[i] for i in todo], config["seed_batch"])
+    ]
     last = [time.perf_counter()]
 
-    def finished(job: tuple[str, DelaySetting, int], row: dict) -> None:
-        # a job's seconds: this process's wall time since the previous job finished, so that the
-        # seconds of a grid's jobs add up to its wall time on every backend
+    def finished(batch: tuple[tuple, ...], batch_rows: list[dict]) -> None:
+        # a job's seconds: its share of this process's wall time since the previous batch
+        # finished, so that the seconds of a grid's jobs add up to its wall time on every backend
         now = time.perf_counter()
         if store is not None:
-            store.store(job, row, seconds=now - last[0])
+            for job, row in zip(batch, batch_rows, strict=True):
+                store.store(job, row, seconds=(now - last[0]) / len(batch_rows))
         last[0] = now
 
     try:
         computed = map_jobs(
-            functools.partial(_run_job, (key, numeric, objects, label)),
-            [jobs[i] for i in todo],
+            functools.partial(_run_batch, (key, numeric, objects, label)),
+            [tuple(jobs[i] for i in batch) for batch in batches],
             **_pool_kwargs(config),
             desc=label,
-            describe=lambda job, row: (
-                f"{row['method']} {row['setting']} seed {row['seed']}: {row['mean_return']:.2f}"
-            ),
+            describe=_describe_batch,
             on_result=finished,
             initial=len(jobs) - len(todo),
+            size=len,
         )
         _write_model_choice(key, numeric, objects, out_dir)
     finally:
         _CONTEXTS.pop(key, None)  # the sequential backend's context: free its models
-    for i, row in zip(todo, computed, strict=True):
-        rows[i] = row
+    for batch, batch_rows in zip(batches, computed, strict=True):
+        for i, row in zip(batch, batch_rows, strict=True):
+            rows[i] = row
     # a resumed run reports the time its results cost: this run's and the reused jobs' own
     elapsed = time.perf_counter() - start + reused
     if logger is not None:  # one scalar series per (method, setting), one point per seed
