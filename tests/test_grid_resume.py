@@ -35,7 +35,6 @@ TINY = {
     "episodes": 2,
     "max_steps": 5,
     "progress": False,
-    "seed_batch": 1,  # one job per unit of work: these tests count and interrupt single jobs
 }
 #: jobs of TINY: per seed one undelayed, then 3 settings x 2 methods
 N_JOBS = 2 * (1 + 3 * 2)
@@ -417,7 +416,9 @@ def _segmented_config() -> dict:
 )
 def test_seeds_batched_in_one_env_give_each_seeds_own_numbers(tmp_path, monkeypatch):
     """seed_batch: the seeds of one (method, setting) run in one env of seeds x episodes
-    instances (one roll-out per batch), and every row equals the row of that seed run alone."""
+    instances (one roll-out per group of seeds), every row equal to the row of that seed run
+    alone up to float rounding; a result is stored under its group, so another grouping of the
+    same seeds runs again and the same grouping is reused."""
     rollouts = []
     rollout_returns = runner._Context._rollout_returns
 
@@ -426,21 +427,29 @@ def test_seeds_batched_in_one_env_give_each_seeds_own_numbers(tmp_path, monkeypa
         return rollout_returns(self, method, setting, seeds)
 
     monkeypatch.setattr(runner._Context, "_rollout_returns", counted)
-    config = _segmented_config()
-    alone = run_experiment({**config, "seed_batch": 1, "out_dir": str(tmp_path / "alone")})
+    config = {**_segmented_config(), "cells_dir": str(tmp_path / "cells")}
+    alone = run_experiment({**config, "out_dir": str(tmp_path / "alone")})
     assert len(rollouts) == len(alone) == 3 * (1 + 2 * 3)
     rollouts.clear()
     batched = run_experiment({**config, "seed_batch": 2, "out_dir": str(tmp_path / "batched")})
     assert rollouts[:2] == [("undelayed", "none", (0, 1)), ("stale", "fixed:4", (0, 1))]
     assert len(rollouts) == 2 * (1 + 2 * 3), "one roll-out per batch: seeds (0, 1), then (2,)"
-    assert _csv(tmp_path / "batched") == _csv(tmp_path / "alone")
-    assert {r["method"] for r in batched} == set(SEGMENTED["methods"])
+    for a, b in zip(_csv(tmp_path / "alone"), _csv(tmp_path / "batched"), strict=True):
+        assert {k: a[k] for k in ("method", "setting", "seed")} == {
+            k: b[k] for k in ("method", "setting", "seed")
+        }
+        assert math.isclose(float(a["mean_return"]), float(b["mean_return"]), abs_tol=1e-4)
     # the seeds differ: equal rows would not show that each segment got its own seed
     by_seed = {
         seed: tuple((r["mean_return"], r["std_return"]) for r in batched if r["seed"] == seed)
         for seed in SEGMENTED["seeds"]
     }
     assert len(set(by_seed.values())) == len(by_seed)
+    rollouts.clear()
+    run_experiment({**config, "seed_batch": 2, "seeds": [0, 1], "out_dir": str(tmp_path / "c")})
+    assert rollouts == [], "the group (0, 1) again: its stored results"
+    run_experiment({**config, "seed_batch": 2, "seeds": [1, 2], "out_dir": str(tmp_path / "d")})
+    assert {r[2] for r in rollouts} == {(1, 2)}, "a new group runs, though each seed ran before"
 
 
 @needs_policy

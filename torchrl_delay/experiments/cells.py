@@ -11,7 +11,8 @@ everything its number depends on:
   are in the fingerprint); of ``methods`` only whether a ``gru_*`` method runs is kept, since that
   decides whether the experiment's context loads the world model (``world_model`` is kept only
   then);
-* the job: method, setting and seed;
+* the job: method, setting and seed, and with ``seed_batch`` above 1 the seeds whose episodes
+  share its roll-out (its float rounding depends on them);
 * the content (SHA-256) of every file the job reads: the policy checkpoint, the world-model
   checkpoint(s), a ``trace:`` setting's network trace, the source file of a ``"module:function"``
   factory (env, layout, policy), and every file of this package (its source code and its shipped
@@ -64,7 +65,7 @@ import json
 import os
 import uuid
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -268,12 +269,26 @@ class CellStore:
 
     A job is ``(method, setting, seed)`` (``setting`` a name, or anything with a ``name``); a
     setting that replays a network trace adds the trace file's content to its fingerprint.
+    ``seed_groups`` lists the seeds that share one roll-out (the runner's ``seed_batch``); a seed
+    of a group of several has the group in its fingerprint.
     """
 
-    def __init__(self, directory: str | os.PathLike, base: Mapping) -> None:
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        base: Mapping,
+        seed_groups: Sequence[Sequence[int]] = (),
+    ) -> None:
         self.directory = Path(directory)
         self.base = dict(base)
         self._files: dict[str, str | None] = {}
+        # seed -> the seeds sharing its roll-out, when some roll-out holds several
+        self._group = {
+            int(s): [int(t) for t in group]
+            for group in seed_groups
+            if len(group) > 1
+            for s in group
+        }
 
     def fingerprint(self, job: tuple) -> dict:
         """The job's full fingerprint: the run's, the job, and the files its setting reads."""
@@ -285,11 +300,10 @@ class CellStore:
             if trace not in self._files:
                 self._files[trace] = file_digest(trace)
             files[trace] = self._files[trace]
-        return {
-            **self.base,
-            "job": {"method": method, "setting": name, "seed": int(seed)},
-            "setting_files": files,
-        }
+        job_record = {"method": method, "setting": name, "seed": int(seed)}
+        if int(seed) in self._group:
+            job_record["rollout_seeds"] = self._group[int(seed)]
+        return {**self.base, "job": job_record, "setting_files": files}
 
     def key(self, job: tuple) -> str:
         """The job's cell name: the SHA-256 of its fingerprint."""

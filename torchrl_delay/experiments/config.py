@@ -95,7 +95,6 @@ EXECUTION_FIELDS = frozenset(
         "progress",
         "backend",
         "workers",
-        "seed_batch",
         "ray_address",
         "ray_runtime_env",
     }
@@ -252,10 +251,12 @@ class ExperimentConfig:
         None, help="process pool size / local Ray CPUs; null: os.cpu_count()"
     )
     seed_batch: int = option(
-        8,
-        help="seeds of one (method, setting) evaluated together, in one env of seed_batch x "
-        "episodes instances where the env allows it (mpe, mamujoco; never changes a number), one "
-        "after the other otherwise (vmas); the unit of work of the pool and of resuming",
+        1,
+        help="seeds of one (method, setting) run in one env of seed_batch x episodes instances "
+        "where the env allows it (mpe, mamujoco; vmas runs them one by one): the seeds in order, "
+        "in groups of seed_batch; faster, equal to one seed at a time up to float rounding "
+        "(which chaotic tasks such as Walker2d amplify over long episodes), and part of each "
+        "result's fingerprint",
     )
     ray_address: str | None = option(
         None, help="Ray cluster to join (auto, ray://head:10001); null: start a local instance"

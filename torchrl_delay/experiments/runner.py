@@ -9,15 +9,18 @@ checkpoints filled in.
 Every evaluation is one batched rollout: ``episodes`` environments (the factory's batch: VMAS
 vectorised, ``SerialEnv`` otherwise) behind the method's transforms, the policy acting
 deterministically on the (delayed, possibly filtered) observation it was trained on, one episode
-each. Up to ``seed_batch`` seeds of one (method, setting) share one rollout where the env can be
-seeded by segments (:func:`~torchrl_delay.seeding.seed_segments`: the mpe and mamujoco tasks, any
+each. With ``seed_batch`` above 1 the seeds of one (method, setting) share one rollout, in groups
+of ``seed_batch``, where the env can be seeded by segments
+(:func:`~torchrl_delay.seeding.seed_segments`: the mpe and mamujoco tasks, any
 :class:`~torchrl_delay.envs.batched.MultiAgentBatchEnv`): ``seed_batch x episodes`` environments,
 each seed's segment seeded as that seed's own run, so the fixed cost of each step of the policy,
-the filter and the channel is paid once for all of them. *Decision*: a batch's rows are the ones
-of each seed run alone (the tests check them equal), and ``seed_batch`` counts as an execution
-field; the one difference is float rounding where a matrix product over more rows sums in
-another order (measured: at most 0.002 on Walker2d returns over 200 steps with observation noise,
-none on Tag). Seeds set both the env and the channel (``env.set_seed`` of a :class:`~torchrl_delay.seeding.SeededTransformedEnv`), so a
+the filter and the channel is paid once for all of them. *Decision*: ``seed_batch`` defaults to 1
+and is part of each result's fingerprint, because a batched result equals the seed's own run only
+up to float rounding (the filter's model steps run on the streams that need one, and a matrix
+product over a few rows may round differently from one over many). Over short episodes that is
+invisible (Tag: equal returns); Walker2d's dynamics amplify it over 1000 steps into different
+episode returns. Seeds set both the env and the channel (``env.set_seed`` of a
+:class:`~torchrl_delay.seeding.SeededTransformedEnv`), so a
 (method, setting, seed) triple gives the same number on every machine and backend, and every method
 of a seed faces the same delay and loss draws in every env (per-env streams: an episode that ends
 early in one env does not shift the draws of the others).
@@ -438,19 +441,26 @@ def _context(key: str, config: dict, objects: Mapping | None = None) -> _Context
     return ctx
 
 
-def _batches(jobs: list[tuple[str, DelaySetting, int]], seed_batch: int) -> list[list[int]]:
-    """The positions in ``jobs`` of each batch: at most ``seed_batch`` seeds of one (method,
-    setting), in the order of each batch's first job (the runner's unit of work:
-    :meth:`_Context.evaluate_seeds`)."""
-    groups: dict[tuple[str, str], list[int]] = {}
+def _seed_groups(config: dict) -> list[tuple[int, ...]]:
+    """The seeds in order, in groups of ``seed_batch``: the seeds of one roll-out."""
+    seeds, size = list(config["seeds"]), config["seed_batch"]
+    return [tuple(seeds[i : i + size]) for i in range(0, len(seeds), size)]
+
+
+def _batches(jobs: list[tuple[str, DelaySetting, int]], config: dict) -> list[list[int]]:
+    """The positions in ``jobs`` of each batch, the runner's unit of work
+    (:meth:`_Context.evaluate_seeds`): the jobs of one (method, setting) whose seeds are in one
+    of :func:`_seed_groups`, in the order of each batch's first job.
+
+    *Decision*: the groups are the config's seeds in order, whatever is already done, because a
+    batched result's float rounding depends on the seeds it ran with (they are in its
+    fingerprint): a resumed run re-runs a group with a missing job as a whole.
+    """
+    group = {seed: k for k, members in enumerate(_seed_groups(config)) for seed in members}
+    batches: dict[tuple[str, str, int], list[int]] = {}
     for i, job in enumerate(jobs):
-        groups.setdefault((job[0], job[1].name), []).append(i)
-    batches = [
-        members[i : i + seed_batch]
-        for members in groups.values()
-        for i in range(0, len(members), seed_batch)
-    ]
-    return sorted(batches, key=lambda batch: batch[0])
+        batches.setdefault((job[0], job[1].name, group[job[2]]), []).append(i)
+    return sorted(batches.values(), key=lambda batch: batch[0])
 
 
 def _run_batch(run: tuple[str, dict, dict, str], batch: tuple[tuple, ...]) -> list[dict]:
@@ -507,7 +517,9 @@ def _cell_store(config: dict, objects: Mapping) -> CellStore | None:
     base = run_fingerprint(config, objects)
     if base is None:
         return None
-    return CellStore(config["cells_dir"] or os.path.join(config["out_dir"], "cells"), base)
+    return CellStore(
+        config["cells_dir"] or os.path.join(config["out_dir"], "cells"), base, _seed_groups(config)
+    )
 
 
 @dataclass(frozen=True)
@@ -619,18 +631,16 @@ def run_grid(configs: Iterable[ExperimentConfig | Mapping]) -> list[list[dict]]:
     for index, run in enumerate(runs):
         if run.store is None:
             continue
-        todo = []
-        for job in run.jobs:
-            path = run.store.path(job)
-            if path in seen:
+        for batch in _batches(run.jobs, run.config):
+            jobs = [run.jobs[i] for i in batch]
+            paths = [run.store.path(job) for job in jobs]
+            if all(path in seen for path in paths):
                 continue
-            seen.add(path)
-            if run.config["resume"] and run.store.load(job) is not None:
-                done += 1
+            seen.update(paths)
+            if run.config["resume"] and all(run.store.load(job) is not None for job in jobs):
+                done += len(jobs)
                 continue
-            todo.append(job)
-        for batch in _batches(todo, run.config["seed_batch"]):
-            items.append((index, run.spec, tuple(todo[i] for i in batch)))
+            items.append((index, run.spec, tuple(jobs)))
     last = [time.perf_counter()]
 
     def finished(item, rows: list[dict]) -> None:  # as in run_experiment
@@ -733,11 +743,7 @@ def run_experiment(
             if cell is not None:
                 rows[i] = _row(label, job, cell["result"])
                 reused += cell["seconds"]
-    todo = [i for i, row in enumerate(rows) if row is None]
-    batches = [
-        [todo[k] for k in batch]
-        for batch in _batches([jobs[i] for i in todo], config["seed_batch"])
-    ]
+    batches = [b for b in _batches(jobs, config) if any(rows[i] is None for i in b)]
     last = [time.perf_counter()]
 
     def finished(batch: tuple[tuple, ...], batch_rows: list[dict]) -> None:
@@ -757,7 +763,7 @@ def run_experiment(
             desc=label,
             describe=_describe_batch,
             on_result=finished,
-            initial=len(jobs) - len(todo),
+            initial=len(jobs) - sum(len(b) for b in batches),
             size=len,
         )
         _write_model_choice(key, numeric, objects, out_dir)
