@@ -87,7 +87,7 @@ def test_partial_reset_resets_only_flagged_instances():
     assert torch.equal(out["agent", "observation"][[0, 2]], before[[0, 2]])
     assert not torch.equal(out["agent", "observation"][1], before[1])
     # the reset instance starts a new episode: its step counter restarted
-    assert env.instances[1].env.steps == 0 and env.instances[0].env.steps == 1
+    assert env.batch.steps[1] == 0 and env.batch.steps[0] == 1
 
 
 def test_stepping_an_ended_instance_is_an_error():
@@ -244,3 +244,47 @@ def test_an_env_without_segment_seeds_is_refused():
     assert supports_seed_segments(make_env("mpe/simple_spread_v3", num_envs=2))
     with pytest.raises(ValueError, match="cannot be seeded by segments"):
         seed_segments(env, [0, 1])
+
+
+@pytest.mark.parametrize(
+    "name,groups,prey",
+    [
+        ("simple_spread", SPREAD, None),
+        ("simple_tag", TAG, "flee"),
+        ("simple_tag", TAG, "pretrained"),
+    ],
+)
+def test_mpe_batch_equals_the_world_stepped_one_instance_at_a_time(name, groups, prey):
+    # MPEBatch steps every world as arrays: the same observations, rewards and flags, bit for
+    # bit, as MPEInstance (checked equal to PettingZoo above), over episodes with partial resets
+    from torchrl_delay.envs.mpe_batch import MPEBatch
+    from torchrl_delay.envs.prey import PretrainedPrey
+
+    policy = {"flee": flee_action, "pretrained": PretrainedPrey(), None: None}[prey]
+    scripted = {"agent_0": policy} if prey else None
+    seen = {"agent": ["agent_0"]} if prey else None
+    module = _module(name)
+    make = [module.raw_env(max_cycles=9) for _ in range(5)]
+    fast = MultiAgentBatchEnv(MPEBatch(make, scripted=scripted), groups, scripted_group_map=seen)
+    reference = MultiAgentBatchEnv(
+        [MPEInstance(module.raw_env(max_cycles=9), scripted=scripted) for _ in range(5)],
+        groups,
+        scripted_group_map=seen,
+    )
+    check_env_specs(fast)
+    for env in (fast, reference):
+        env.set_segment_seeds([3, 4, 5, 6, 7])
+    generator = torch.Generator().manual_seed(1)
+    group = next(iter(groups))
+    td_a, td_b = fast.reset(), reference.reset()
+    rewards, ends = 0.0, 0
+    for t in range(40):
+        action = torch.randint(0, 5, (5, 3), generator=generator)
+        td_a.set((group, "action"), action)
+        td_b.set((group, "action"), action.clone())
+        step_a, td_a = fast.step_and_maybe_reset(td_a)
+        step_b, td_b = reference.step_and_maybe_reset(td_b)
+        assert (step_a == step_b).all() and (td_a == td_b).all(), t
+        rewards += step_a["next", group, "reward"].abs().sum().item()
+        ends += int(step_a["next", "done"].sum())
+    assert rewards > 0 and ends == 5 * 4  # four 9-step episodes per instance, auto-reset

@@ -44,7 +44,7 @@ def test_tag_env_with_the_pretrained_prey():
     from torchrl_delay.envs.factory import _mpe_module
 
     env = make_env("mpe/simple_tag_v3", num_envs=2, seed=0, prey="pretrained")
-    assert all(isinstance(i.scripted["agent_0"], PretrainedPrey) for i in env.instances)
+    assert isinstance(env.batch.scripted["agent_0"], PretrainedPrey)  # MPEBatch's worlds
     module, prey = _mpe_module("simple_tag"), PretrainedPrey()
     rng = np.random.default_rng(0)
     predator_actions = rng.integers(0, 5, size=(25, 3))
@@ -66,7 +66,7 @@ def test_tag_env_with_the_pretrained_prey():
     # the flee rule is another prey: the same predator actions give other episodes
     flee = MPEInstance(
         module.raw_env(max_cycles=25),
-        scripted=dict(make_env("mpe/simple_tag_v3", num_envs=1).instances[0].scripted),
+        scripted=dict(make_env("mpe/simple_tag_v3", num_envs=1).batch.scripted),
     )
     flee.reset(seed=7)
     for t in range(25):

@@ -58,6 +58,7 @@ from torchrl.envs import EnvBase
 
 __all__ = [
     "AgentInstance",
+    "InstanceBatch",
     "MPEInstance",
     "MaMuJoCoInstance",
     "MultiAgentBatchEnv",
@@ -87,6 +88,33 @@ class AgentInstance(Protocol):
     def reset(self, seed: int | None) -> list[np.ndarray]: ...
 
     def step(self, actions: Sequence) -> tuple[list[np.ndarray], list[float], bool, bool]: ...
+
+
+class InstanceBatch(Protocol):
+    """All instances of a :class:`MultiAgentBatchEnv` stepped at once, as arrays (e.g.
+    :class:`~torchrl_delay.envs.mpe_batch.MPEBatch`): the same agents and spaces as
+    :class:`AgentInstance`, and ``len()`` instances.
+
+    ``reset(indices, seeds)`` resets those instances; ``step(actions)`` takes ``[N, len(agents)]``
+    actions and returns the controlled agents' rewards ``[N, len(agents)]`` and the terminated and
+    truncated flags ``[N]``; ``observations()`` is each agent's ``[N, obs]`` observation, in
+    ``agents + scripted_agents`` order, after the last reset or step.
+    """
+
+    agents: list[str]
+    scripted_agents: list[str]
+
+    def __len__(self) -> int: ...
+
+    def observation_space(self, agent: str): ...
+
+    def action_space(self, agent: str): ...
+
+    def reset(self, indices: Sequence[int], seeds: Sequence[int | None]) -> None: ...
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def observations(self) -> list[np.ndarray]: ...
 
 
 class ParallelEnvInstance:
@@ -376,7 +404,8 @@ class MultiAgentBatchEnv(EnvBase):
     """``num_envs`` multi-agent env instances as one TorchRL env of batch ``[num_envs]``.
 
     Args:
-        instances: the instances (:class:`AgentInstance`), all of the same task.
+        instances: the instances (:class:`AgentInstance`), all of the same task, stepped one after
+            the other; or an :class:`InstanceBatch` that steps them all at once.
         group_map: ``{group: [agent names]}`` covering every controlled agent exactly once; the agents
             of a group must share observation and action spaces.
         scripted_group_map: ``{group: [agent names]}`` of the scripted agents whose observation is
@@ -390,18 +419,20 @@ class MultiAgentBatchEnv(EnvBase):
 
     def __init__(
         self,
-        instances: Sequence[AgentInstance],
+        instances: Sequence[AgentInstance] | InstanceBatch,
         group_map: dict[str, list[str]],
         scripted_group_map: dict[str, list[str]] | None = None,
         device="cpu",
         seed: int | None = None,
     ) -> None:
-        if not instances:
+        if not len(instances):
             raise ValueError("MultiAgentBatchEnv needs at least one instance.")
         n = len(instances)
         super().__init__(device=device, batch_size=torch.Size([n]))
-        self.instances = list(instances)
-        first = self.instances[0]
+        batched = callable(getattr(instances, "observations", None))
+        self.batch: InstanceBatch | None = instances if batched else None
+        self.instances = None if batched else list(instances)
+        first = instances if batched else self.instances[0]
         scripted_group_map = dict(scripted_group_map or {})
         mapped = [a for agents in group_map.values() for a in agents]
         if sorted(mapped) != sorted(first.agents):
@@ -480,11 +511,12 @@ class MultiAgentBatchEnv(EnvBase):
         self.done_spec = Composite({**flag, **done}, shape=(n,), device=dev)
 
     # ------------------------------------------------------------------------------- helpers
-    def _write_obs(self, i: int, observations: list[np.ndarray]) -> None:
+    def _write_obs(self, i: int | slice, observations: list[np.ndarray]) -> None:
+        """Write instance ``i``'s observations (or, ``i`` a slice, every instance's ``[N, obs]``)."""
         for g, idx in self._obs_index.items():
-            buf = self._obs_buf[g][i]
+            buf = self._obs_buf[g]
             for k, j in enumerate(idx):
-                buf[k] = observations[j]
+                buf[i, k] = observations[j]
 
     def _output(self, with_reward: bool) -> TensorDictBase:
         n, dev = self.batch_size[0], self.device
@@ -522,11 +554,18 @@ class MultiAgentBatchEnv(EnvBase):
     # ------------------------------------------------------------------------------- EnvBase
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = self._reset_mask(tensordict)
-        for i in np.flatnonzero(mask):
-            seed, self._pending_seeds[i] = self._pending_seeds[i], None
-            self._write_obs(i, self.instances[i].reset(seed))
-            self._ended[i] = False
-            self._term_buf[i] = self._trunc_buf[i] = False
+        indices = np.flatnonzero(mask)
+        seeds = [self._pending_seeds[i] for i in indices]
+        for i in indices:
+            self._pending_seeds[i] = None
+        if self.batch is not None:
+            self.batch.reset(indices.tolist(), seeds)
+            self._write_obs(slice(None), self.batch.observations())
+        else:
+            for i, seed in zip(indices, seeds, strict=True):
+                self._write_obs(i, self.instances[i].reset(seed))
+        self._ended[indices] = False
+        self._term_buf[indices] = self._trunc_buf[indices] = False
         return self._output(with_reward=False)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -536,6 +575,17 @@ class MultiAgentBatchEnv(EnvBase):
                 "reset: reset them (a '_reset' mask) before stepping, e.g. with env.step_and_maybe_reset."
             )
         actions = {g: tensordict.get((g, "action")).detach().cpu().numpy() for g in self.group_map}
+        if self.batch is not None:
+            columns = [None] * len(self.batch.agents)
+            for g, idx in self._act_index.items():
+                for k, j in enumerate(idx):
+                    columns[j] = actions[g][:, k]
+            rewards, terminated, truncated = self.batch.step(np.stack(columns, axis=1))
+            self._write_obs(slice(None), self.batch.observations())
+            self._rew_buf[:] = rewards
+            self._term_buf[:], self._trunc_buf[:] = terminated, truncated
+            self._ended[:] = terminated | truncated
+            return self._output(with_reward=True)
         n_controlled = len(self.instances[0].agents)
         for i, instance in enumerate(self.instances):
             flat = [None] * n_controlled

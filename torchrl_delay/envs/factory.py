@@ -23,8 +23,9 @@ task                            backend                                  groups 
 
 Batching: every task has batch ``[num_envs]`` (also for ``num_envs=1``). VMAS is natively vectorised;
 the mpe2 and MaMuJoCo tasks are :class:`~torchrl_delay.envs.batched.MultiAgentBatchEnv` over
-``num_envs`` instances stepped in one loop (3x faster than TorchRL's ``PettingZooWrapper``, whose keys
-it keeps), seeded distinctly through ``set_seed(seed)`` (independent per-instance seeds spawned from ``seed``). To spread
+``num_envs`` instances (mpe2's worlds stepped together as arrays by
+:class:`~torchrl_delay.envs.mpe_batch.MPEBatch`, MaMuJoCo's in one loop; both faster than TorchRL's
+``PettingZooWrapper``, whose keys they keep), seeded distinctly through ``set_seed(seed)`` (independent per-instance seeds spawned from ``seed``). To spread
 instances over processes, put ``make_env`` in a :class:`~torchrl.envs.ParallelEnv` yourself.
 
 Notes:
@@ -182,6 +183,7 @@ def _tag_prey(prey: str, kwargs: dict):
 
 def _make_mpe(name: str, num_envs: int, device, seed: int | None, **kwargs) -> EnvBase:
     from torchrl_delay.envs.batched import MPEInstance, MultiAgentBatchEnv
+    from torchrl_delay.envs.mpe_batch import MPEBatch, supports
 
     kwargs = _episode_length(kwargs, "max_cycles")
     kwargs.setdefault("max_cycles", 25)
@@ -194,9 +196,17 @@ def _make_mpe(name: str, num_envs: int, device, seed: int | None, **kwargs) -> E
         num_good = kwargs.get("num_good", 1)
         scripted = {f"agent_{k}": prey for k in range(num_good)}
         scripted_groups = {"agent": list(scripted)}
-    instances = [MPEInstance(module.raw_env(**kwargs), scripted=scripted) for _ in range(num_envs)]
+    raw_envs = [module.raw_env(**kwargs) for _ in range(num_envs)]
+    # every world stepped as arrays where MPEBatch reproduces mpe2 (equal in the tests), else
+    # one world at a time
+    if all(supports(e) for e in raw_envs):
+        instances = MPEBatch(raw_envs, scripted=scripted)
+        agents = instances.agents
+    else:
+        instances = [MPEInstance(e, scripted=scripted) for e in raw_envs]
+        agents = instances[0].agents
     groups: dict[str, list[str]] = {}
-    for agent in instances[0].agents:  # PettingZoo's default: group by name prefix
+    for agent in agents:  # PettingZoo's default: group by name prefix
         groups.setdefault(agent.rsplit("_", 1)[0], []).append(agent)
     return MultiAgentBatchEnv(
         instances, groups, scripted_group_map=scripted_groups, device=device, seed=seed
