@@ -6,9 +6,12 @@ config's episodes per seed and ``--steps`` steps per episode (the per-step cost 
 pays; episodes are cut short so a repeat takes seconds). Three ways of running the same jobs,
 interleaved over ``--repeats`` rounds after a warm-up, medians reported:
 
-* **one seed per roll-out, PettingZoo path** (MaMuJoCo tasks only): each instance stepped through
-  MaMuJoCo's ``parallel_env`` (:class:`~torchrl_delay.envs.batched.ParallelEnvInstance`), as the
-  tasks ran before :class:`~torchrl_delay.envs.batched.MaMuJoCoInstance`;
+* **one seed per roll-out, instance by instance** (mpe and MaMuJoCo tasks): each MaMuJoCo instance
+  stepped through MaMuJoCo's ``parallel_env``
+  (:class:`~torchrl_delay.envs.batched.ParallelEnvInstance`, where
+  :class:`~torchrl_delay.envs.batched.MaMuJoCoInstance` steps its MuJoCo env directly), each mpe2
+  world on its own (:class:`~torchrl_delay.envs.batched.MPEInstance`, where
+  :class:`~torchrl_delay.envs.mpe_batch.MPEBatch` steps them all as arrays);
 * **one seed per roll-out** (``seed_batch: 1``): today's env path, one env of ``episodes``
   instances per job;
 * **seeds in one roll-out** (``seed_batch`` = ``--seeds``): one env of ``seeds x episodes``
@@ -49,7 +52,11 @@ DEFAULT_CONFIGS = (
     "vmas_balance",
 )
 METHODS = ("undelayed", "stale", "gru_kalman")
-WAYS = ("one seed per roll-out, PettingZoo path", "one seed per roll-out", "seeds in one roll-out")
+WAYS = (
+    "one seed per roll-out, instance by instance",
+    "one seed per roll-out",
+    "seeds in one roll-out",
+)
 
 
 def _context(name: str, steps: int) -> runner._Context:
@@ -60,18 +67,20 @@ def _context(name: str, steps: int) -> runner._Context:
     return runner._context(run.key, run.numeric, {})
 
 
-def _pettingzoo_path(enabled: bool):
-    """Make the MaMuJoCo factory build ``ParallelEnvInstance`` instances (``enabled``) or its own."""
-    from torchrl_delay.envs import batched
+def _instance_by_instance(enabled: bool) -> None:
+    """Make the factories step each instance on its own (``enabled``), or as they do."""
+    from torchrl_delay.envs import batched, mpe_batch
 
-    if not hasattr(_pettingzoo_path, "own"):
-        _pettingzoo_path.own = batched.MaMuJoCoInstance
-    batched.MaMuJoCoInstance = batched.ParallelEnvInstance if enabled else _pettingzoo_path.own
+    if not hasattr(_instance_by_instance, "own"):
+        _instance_by_instance.own = (batched.MaMuJoCoInstance, mpe_batch.supports)
+    mamujoco, supports = _instance_by_instance.own
+    batched.MaMuJoCoInstance = batched.ParallelEnvInstance if enabled else mamujoco
+    mpe_batch.supports = (lambda raw_env: False) if enabled else supports
 
 
 def _run(ctx, way: int, seeds: list[int]) -> tuple[float, list[torch.Tensor]]:
     setting = parse_setting("fixed:6")
-    _pettingzoo_path(way == 0)
+    _instance_by_instance(way == 0)
     try:
         start = time.perf_counter()
         out = []
@@ -83,7 +92,7 @@ def _run(ctx, way: int, seeds: list[int]) -> tuple[float, list[torch.Tensor]]:
                 out += [ctx.evaluate(method, s, seed) for seed in seeds]
         return time.perf_counter() - start, out
     finally:
-        _pettingzoo_path(False)
+        _instance_by_instance(False)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -111,7 +120,8 @@ def main(argv: list[str] | None = None) -> None:
         ctx = _context(name, args.steps)
         episodes = ctx.config["episodes"]
         steps = ctx.config["max_steps"]
-        ways = [0, 1, 2] if "mujoco/" in str(ctx.config["task"]) else [1, 2]
+        task = str(ctx.config["task"] or ctx.config["layout"])
+        ways = [0, 1, 2] if task.startswith(("mpe/", "mamujoco/", "mujoco/")) else [1, 2]
         times: dict[int, list[float]] = {w: [] for w in ways}
         returns: dict[int, list[torch.Tensor]] = {}
         for w in ways:  # warm-up, and the returns to compare
