@@ -264,8 +264,8 @@ def test_mpe_batch_equals_the_world_stepped_one_instance_at_a_time(name, groups,
     scripted = {"agent_0": policy} if prey else None
     seen = {"agent": ["agent_0"]} if prey else None
     module = _module(name)
-    make = [module.raw_env(max_cycles=9) for _ in range(5)]
-    fast = MultiAgentBatchEnv(MPEBatch(make, scripted=scripted), groups, scripted_group_map=seen)
+    batch = MPEBatch(module.raw_env(max_cycles=9), 5, scripted=scripted)
+    fast = MultiAgentBatchEnv(batch, groups, scripted_group_map=seen)
     reference = MultiAgentBatchEnv(
         [MPEInstance(module.raw_env(max_cycles=9), scripted=scripted) for _ in range(5)],
         groups,

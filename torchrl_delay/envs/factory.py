@@ -196,14 +196,15 @@ def _make_mpe(name: str, num_envs: int, device, seed: int | None, **kwargs) -> E
         num_good = kwargs.get("num_good", 1)
         scripted = {f"agent_{k}": prey for k in range(num_good)}
         scripted_groups = {"agent": list(scripted)}
-    raw_envs = [module.raw_env(**kwargs) for _ in range(num_envs)]
     # every world stepped as arrays where MPEBatch reproduces mpe2 (equal in the tests), else
     # one world at a time
-    if all(supports(e) for e in raw_envs):
-        instances = MPEBatch(raw_envs, scripted=scripted)
+    template = module.raw_env(**kwargs)
+    if supports(template):
+        instances = MPEBatch(template, num_envs, scripted=scripted)
         agents = instances.agents
     else:
-        instances = [MPEInstance(e, scripted=scripted) for e in raw_envs]
+        others = [module.raw_env(**kwargs) for _ in range(num_envs - 1)]
+        instances = [MPEInstance(e, scripted=scripted) for e in [template, *others]]
         agents = instances[0].agents
     groups: dict[str, list[str]] = {}
     for agent in agents:  # PettingZoo's default: group by name prefix

@@ -14,9 +14,11 @@ step both side by side and compare observations, rewards and flags bit for bit. 
 (a pairwise distance matrix, a vectorised reduction) would sum in another order, and a policy's
 argmax may then flip on a near tie.
 
-*Decision*: resets go through each instance's own ``raw_env.reset(seed)`` (its random generator
-and ``reset_world``), and their state is copied into the arrays, so episodes start exactly where
-mpe2 starts them; after a reset the instance's own world is no longer stepped.
+*Decision*: one mpe2 env serves every world's reset: world ``i`` keeps its own random generator
+(``seeding.np_random(seed)`` at a seeded reset, continued at the next ones, as each mpe2 env
+does), the scenario's ``reset_world`` draws the start from it, and the state is copied into the
+arrays, so episodes start exactly where ``N`` separate envs would start them; building ``N`` mpe2
+envs (spaces, renderer state) took half of a 25-step Tag evaluation.
 
 Supported: the default full observability (no ``num_*_neighbors``, no ``radius``), no curriculum,
 no termination on success, discrete actions, no action noise; :func:`supports` says whether a
@@ -26,7 +28,7 @@ Example:
     >>> import mpe2.simple_spread_v4 as spread
     >>> from torchrl_delay.envs.batched import MultiAgentBatchEnv
     >>> from torchrl_delay.envs.mpe_batch import MPEBatch
-    >>> batch = MPEBatch([spread.raw_env(max_cycles=25) for _ in range(4)])
+    >>> batch = MPEBatch(spread.raw_env(max_cycles=25), num_worlds=4)
     >>> env = MultiAgentBatchEnv(batch, {"agent": ["agent_0", "agent_1", "agent_2"]}, seed=0)
     >>> env.rollout(25)["next", "agent", "observation"].shape
     torch.Size([4, 25, 3, 18])
@@ -37,6 +39,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from gymnasium.utils import seeding
 
 from torchrl_delay.envs.batched import ScriptedPolicy
 
@@ -74,31 +77,31 @@ class MPEBatch:
     of :class:`~torchrl_delay.envs.batched.MultiAgentBatchEnv`).
 
     Args:
-        raw_envs: mpe2 ``raw_env(...)`` instances of one scenario and configuration
-            (:func:`supports` must hold).
+        raw_env: an mpe2 ``raw_env(...)`` of the scenario and configuration (:func:`supports`
+            must hold); it draws every world's start.
+        num_worlds: ``N``.
         scripted: ``{agent: policy}``: agents acting by a fixed policy of their own observation
             (called once per world and step, as :class:`~torchrl_delay.envs.batched.MPEInstance`
             does).
 
     Raises:
-        ValueError: an empty list, mixed scenarios or configurations, or an unsupported one.
+        ValueError: ``num_worlds`` below 1, or a configuration :class:`MPEBatch` does not step.
     """
 
-    def __init__(self, raw_envs: Sequence, scripted: dict[str, ScriptedPolicy] | None = None):
-        self.envs = [e.unwrapped for e in raw_envs]
-        if not self.envs:
-            raise ValueError("MPEBatch needs at least one mpe2 raw_env.")
-        first = self.envs[0]
-        bad = [i for i, e in enumerate(raw_envs) if not supports(e)]
-        if bad:
+    def __init__(
+        self, raw_env, num_worlds: int, scripted: dict[str, ScriptedPolicy] | None = None
+    ) -> None:
+        if int(num_worlds) < 1:
+            raise ValueError(f"MPEBatch needs at least one world, got num_worlds={num_worlds}.")
+        if not supports(raw_env):
             raise ValueError(
-                f"MPEBatch steps simple_tag and simple_spread with full observability, discrete "
-                f"actions and no curriculum, noise or termination on success; raw_envs {bad} "
-                "differ: use MPEInstance for them."
+                "MPEBatch steps simple_tag and simple_spread with full observability, discrete "
+                "actions and no curriculum, noise or termination on success: use MPEInstance "
+                "for this raw_env."
             )
-        signature = [_signature(e) for e in self.envs]
-        if any(s != signature[0] for s in signature):
-            raise ValueError("MPEBatch: every raw_env must be the same scenario and configuration.")
+        self.env = first = raw_env.unwrapped
+        n = int(num_worlds)
+        self._generators = [seeding.np_random(None)[0] for _ in range(n)]  # unseeded: fresh
         self.scenario = _scenario_name(first)
         self.scripted = dict(scripted or {})
         names = list(first.possible_agents)
@@ -120,7 +123,7 @@ class MPEBatch:
         self._dim_c = world.dim_c
         self._local_ratio = first.local_ratio
         self._max_cycles = first.max_cycles
-        n, e = len(self.envs), len(entities)
+        e = len(entities)
         self.pos = np.zeros((n, e, world.dim_p))
         self.vel = np.zeros((n, e, world.dim_p))
         self.steps = np.zeros(n, dtype=np.int64)
@@ -128,21 +131,24 @@ class MPEBatch:
         self._obs: list[np.ndarray] = []  # per world agent (world order): [N, obs], float32
 
     def __len__(self) -> int:
-        return len(self.envs)
+        return self.pos.shape[0]
 
     def observation_space(self, agent: str):
-        return self.envs[0].observation_space(agent)
+        return self.env.observation_space(agent)
 
     def action_space(self, agent: str):
-        return self.envs[0].action_space(agent)
+        return self.env.action_space(agent)
 
     # ------------------------------------------------------------------------------- reset
     def reset(self, indices: Sequence[int], seeds: Sequence[int | None]) -> None:
-        """Reset the worlds ``indices`` through their own mpe2 env (``seeds``: each one's)."""
+        """Start a new episode in the worlds ``indices``, each from its own generator, seeded by
+        its entry of ``seeds`` (``None``: continued), as mpe2's ``reset(seed)`` does."""
+        env, world = self.env, self.env.world
         for i, seed in zip(indices, seeds, strict=True):
-            env = self.envs[i]
-            env.reset(seed=seed)
-            for k, entity in enumerate(env.world.entities):
+            if seed is not None:
+                self._generators[i] = seeding.np_random(seed)[0]
+            env.scenario.reset_world(world, self._generators[i])
+            for k, entity in enumerate(world.entities):
                 self.pos[i, k] = entity.state.p_pos
                 self.vel[i, k] = entity.state.p_vel
             self.steps[i] = 0
@@ -153,7 +159,7 @@ class MPEBatch:
         """One step of every world: ``actions`` ``[N, len(agents)]`` (discrete, in
         :attr:`agents` order); returns the controlled agents' rewards ``[N, len(agents)]`` and the
         terminated and truncated flags ``[N]``. Observations: :meth:`observations`."""
-        n = len(self.envs)
+        n = len(self)
         world_actions = np.zeros((n, self._n_agents), dtype=np.int64)
         for k, name in enumerate(self.agents):
             world_actions[:, self._index[name]] = actions[:, k]
@@ -286,15 +292,4 @@ def _bound(x: np.ndarray) -> np.ndarray:
     """simple_tag's penalty for leaving the arena, of ``|position|`` per world."""
     return np.where(
         x < 0.9, 0.0, np.where(x < 1.0, (x - 0.9) * 10, np.minimum(np.exp(2 * x - 2), 10))
-    )
-
-
-def _signature(env) -> tuple:
-    world = env.world
-    return (
-        _scenario_name(env),
-        tuple(env.possible_agents),
-        tuple((e.size, e.movable, e.collide, e.max_speed) for e in world.entities),
-        env.local_ratio,
-        env.max_cycles,
     )
