@@ -112,6 +112,11 @@ def main(argv: list[str] | None = None) -> None:
         f"thread; methods {', '.join(METHODS)} at fixed:6, {args.seeds} seeds, at most {args.steps} "
         f"steps per episode, medians of {args.repeats} interleaved repeats after a warm-up.",
         "",
+        "Ways (the script's docstring): each instance stepped on its own (MaMuJoCo through its "
+        "PettingZoo layer, mpe2 one world at a time), the tasks' env path, and the 8 seeds of a "
+        "(method, setting) in one roll-out (`seed_batch: 8`). The return difference is against "
+        "the first way's returns of the same seeds and episodes.",
+        "",
         "| config | episodes x steps per seed | way | us per instance-step | speed-up | max return "
         "difference |",
         "|---|---|---|---|---|---|",
