@@ -252,6 +252,7 @@ def test_an_env_without_segment_seeds_is_refused():
         ("simple_spread", SPREAD, None),
         ("simple_tag", TAG, "flee"),
         ("simple_tag", TAG, "pretrained"),
+        ("simple_tag", {**TAG, "agent": ["agent_0"]}, None),  # the prey's reward: caught, out
     ],
 )
 def test_mpe_batch_equals_the_world_stepped_one_instance_at_a_time(name, groups, prey):
@@ -275,16 +276,18 @@ def test_mpe_batch_equals_the_world_stepped_one_instance_at_a_time(name, groups,
     for env in (fast, reference):
         env.set_segment_seeds([3, 4, 5, 6, 7])
     generator = torch.Generator().manual_seed(1)
-    group = next(iter(groups))
     td_a, td_b = fast.reset(), reference.reset()
-    rewards, ends = 0.0, 0
+    rewards, ends = {g: 0.0 for g in groups}, 0
     for t in range(40):
-        action = torch.randint(0, 5, (5, 3), generator=generator)
-        td_a.set((group, "action"), action)
-        td_b.set((group, "action"), action.clone())
+        for group, agents in groups.items():
+            action = torch.randint(0, 5, (5, len(agents)), generator=generator)
+            td_a.set((group, "action"), action)
+            td_b.set((group, "action"), action.clone())
         step_a, td_a = fast.step_and_maybe_reset(td_a)
         step_b, td_b = reference.step_and_maybe_reset(td_b)
         assert (step_a == step_b).all() and (td_a == td_b).all(), t
-        rewards += step_a["next", group, "reward"].abs().sum().item()
+        for group in groups:
+            rewards[group] += step_a["next", group, "reward"].abs().sum().item()
         ends += int(step_a["next", "done"].sum())
-    assert rewards > 0 and ends == 5 * 4  # four 9-step episodes per instance, auto-reset
+    assert all(r > 0 for r in rewards.values()), rewards
+    assert ends == 5 * 4  # four 9-step episodes per instance, auto-reset
