@@ -109,6 +109,7 @@ class MPEBatch:
         self.agents = [a for a in names if a not in self.scripted]
         world = first.world
         self._index = {a.name: i for i, a in enumerate(world.agents)}
+        self._controlled = [self._index[a] for a in self.agents]
         self._n_agents = len(world.agents)
         entities = world.entities
         self._movable = [bool(e.movable) for e in entities]
@@ -161,8 +162,7 @@ class MPEBatch:
         terminated and truncated flags ``[N]``. Observations: :meth:`observations`."""
         n = len(self)
         world_actions = np.zeros((n, self._n_agents), dtype=np.int64)
-        for k, name in enumerate(self.agents):
-            world_actions[:, self._index[name]] = actions[:, k]
+        world_actions[:, self._controlled] = actions
         for name in self.scripted_agents:
             obs = self._obs[self._index[name]]
             policy = self.scripted[name]
@@ -173,8 +173,7 @@ class MPEBatch:
         self._observe()
         terminated = np.zeros(n, dtype=bool)
         truncated = self.steps >= self._max_cycles
-        controlled = [self._index[a] for a in self.agents]
-        return self.rewards[:, controlled], terminated, truncated
+        return self.rewards[:, self._controlled], terminated, truncated
 
     def observations(self) -> list[np.ndarray]:
         """Each agent's observation ``[N, obs]`` (float32), in ``agents + scripted_agents`` order."""

@@ -163,7 +163,8 @@ class _Context:
             td = env.rollout(config["max_steps"], self.policy, break_when_any_done=False)
         done = td["next", "done"].reshape(*td.shape, -1).any(-1)
         self._blocks, self._choices = self._measure_blocks(td, env), {}
-        self._segments_ok: bool | None = None  # whether seeds can share one env (seed_segments)
+        # whether seeds can share one env (seed_segments): the factory's env, seen here once
+        self._segments_ok = supports_seed_segments(env)
         self.q_kinematic = {
             g.group: one_step_error(
                 self.kinematic, g, td.get(("next", *key_tuple(g.key("true_observation")))), done
@@ -293,18 +294,9 @@ class _Context:
         seed's returns are the ones :meth:`evaluate` gives (checked in the tests); any other env
         (VMAS draws its resets from torch's global RNG for the whole batch) runs them one by one.
         """
-        if len(seeds) == 1 or not self._seeds_by_segments():
+        if len(seeds) == 1 or not self._segments_ok:
             return [self.evaluate(method, setting, seed) for seed in seeds]
         return self._rollout_returns(method, setting, seeds)
-
-    def _seeds_by_segments(self) -> bool:
-        """Whether the env factory's envs can be seeded by segments (built once, at one env)."""
-        if self._segments_ok is None:
-            with torch.random.fork_rng(devices=[]):
-                probe = self.make_base(num_envs=1, seed=0, max_steps=self.config["max_steps"])
-            self._segments_ok = supports_seed_segments(probe)
-            probe.close()
-        return self._segments_ok
 
     def _rollout_returns(
         self, method: str, setting: DelaySetting, seeds: list[int]
