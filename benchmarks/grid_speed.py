@@ -9,8 +9,9 @@ interleaved over ``--repeats`` rounds after a warm-up, medians reported:
 * **one seed per roll-out, instance by instance** (mpe and MaMuJoCo tasks): each MaMuJoCo instance
   stepped through MaMuJoCo's ``parallel_env``
   (:class:`~torchrl_delay.envs.batched.ParallelEnvInstance`, where
-  :class:`~torchrl_delay.envs.batched.MaMuJoCoInstance` steps its MuJoCo env directly), each mpe2
-  world on its own (:class:`~torchrl_delay.envs.batched.MPEInstance`, where
+  :class:`~torchrl_delay.envs.mujoco_batch.MaMuJoCoBatch` runs MuJoCo's step per instance and the
+  rewards and observations as arrays), each mpe2 world on its own
+  (:class:`~torchrl_delay.envs.batched.MPEInstance`, where
   :class:`~torchrl_delay.envs.mpe_batch.MPEBatch` steps them all as arrays);
 * **one seed per roll-out** (``seed_batch: 1``): today's env path, one env of ``episodes``
   instances per job;
@@ -69,12 +70,16 @@ def _context(name: str, steps: int) -> runner._Context:
 
 def _instance_by_instance(enabled: bool) -> None:
     """Make the factories step each instance on its own (``enabled``), or as they do."""
-    from torchrl_delay.envs import batched, mpe_batch
+    from torchrl_delay.envs import batched, mpe_batch, mujoco_batch
 
     if not hasattr(_instance_by_instance, "own"):
-        _instance_by_instance.own = (batched.MaMuJoCoInstance, mpe_batch.supports)
+        _instance_by_instance.own = (mujoco_batch.MaMuJoCoBatch, mpe_batch.supports)
     mamujoco, supports = _instance_by_instance.own
-    batched.MaMuJoCoInstance = batched.ParallelEnvInstance if enabled else mamujoco
+
+    def one_by_one(instances):  # MaMuJoCo's parallel_env of each instance, stepped on its own
+        return [batched.ParallelEnvInstance(instance.env) for instance in instances]
+
+    mujoco_batch.MaMuJoCoBatch = one_by_one if enabled else mamujoco
     mpe_batch.supports = (lambda raw_env: False) if enabled else supports
 
 

@@ -154,39 +154,71 @@ def test_consecutive_seeds_give_disjoint_episodes():
         ("InvertedPendulum", None, {"agent": ["agent_0"]}),  # one agent: the env's observation
     ],
 )
-def test_mamujoco_fast_path_equals_pettingzoo_parallel_api(scenario, conf, groups):
-    # Stepping the single-agent MuJoCo env directly must replay MaMuJoCo's ParallelEnv exactly
-    # (observations, rewards, terminations and the time limit) over several episodes.
+@pytest.mark.parametrize("own_rule", [True, False], ids=["step_rule", "gymnasium_step"])
+def test_mamujoco_fast_paths_equal_pettingzoo_parallel_api(
+    scenario, conf, groups, own_rule, monkeypatch
+):
+    # Stepping the single-agent MuJoCo env directly (MaMuJoCoInstance), and all instances together
+    # with the task's reward written out (MaMuJoCoBatch, or Gymnasium's own step per instance
+    # where no rule is known), must replay MaMuJoCo's ParallelEnv exactly: observations, rewards,
+    # terminations and the time limit, over several episodes with partial resets.
     mamujoco = pytest.importorskip("gymnasium_robotics").mamujoco_v1
+    from torchrl_delay.envs import mujoco_batch
     from torchrl_delay.envs.batched import MaMuJoCoInstance
+    from torchrl_delay.envs.mujoco_batch import MaMuJoCoBatch
 
+    if not own_rule:
+        monkeypatch.setattr(mujoco_batch, "STEP_RULES", {})
     kwargs = {"agent_obsk": 1} if conf else {}
+    # Walker2d: long enough for random actions to topple it (a termination) within the limit
+    limit, steps = (60, 100) if scenario == "Walker2d" else (9, 25)
 
-    def env(instance_cls):
-        return MultiAgentBatchEnv(
-            [
-                instance_cls(mamujoco.parallel_env(scenario, conf, max_episode_steps=9, **kwargs))
-                for _ in range(3)
-            ],
-            groups,
-        )
+    def instances(cls):
+        return [
+            cls(mamujoco.parallel_env(scenario, conf, max_episode_steps=limit, **kwargs))
+            for _ in range(3)
+        ]
 
-    fast, reference = env(MaMuJoCoInstance), env(ParallelEnvInstance)
+    batch = MaMuJoCoBatch(instances(MaMuJoCoInstance))
+    assert batch.fast == own_rule
+    envs = [
+        MultiAgentBatchEnv(batch, groups),
+        MultiAgentBatchEnv(instances(MaMuJoCoInstance), groups),
+        MultiAgentBatchEnv(instances(ParallelEnvInstance), groups),
+    ]
+    rollouts = []
+    for env in envs:
+        env.set_seed(2)
+        torch.manual_seed(0)
+        rollouts.append(env.rollout(steps, break_when_any_done=False))
     if scenario == "Walker2d":  # the plain-selection observation took the gather path
-        fast.reset()
-        assert all(i._gather is not None for i in fast.instances)
-    fast.set_seed(2)
-    reference.set_seed(2)
-    torch.manual_seed(0)
-    a = fast.rollout(25, break_when_any_done=False)
-    torch.manual_seed(0)
-    b = reference.rollout(25, break_when_any_done=False)
-    assert (a == b).all()
-    assert a["next", "done"].sum() >= 3 * 2  # at least two episode ends per instance
+        assert all(i.gather is not None for i in batch.instances)
+    a = rollouts[0]
+    for other in rollouts[1:]:
+        assert (a == other).all()
+    assert (a["next", "done"].sum(1) >= 2).all()  # at least two episode ends per instance
     group = next(iter(groups))
     assert a["next", group, "reward"].abs().sum() > 0
-    if scenario == "InvertedPendulum":  # random actions topple it before the time limit
+    if scenario != "Reacher":  # random actions topple them before the time limit
         assert a["next", "terminated"].any()
+
+
+def test_mamujoco_batch_rejects_mixed_instances():
+    mamujoco = pytest.importorskip("gymnasium_robotics").mamujoco_v1
+    from torchrl_delay.envs.batched import MaMuJoCoInstance
+    from torchrl_delay.envs.mujoco_batch import MaMuJoCoBatch
+
+    walker = MaMuJoCoInstance(mamujoco.parallel_env("Walker2d", "2x3", agent_obsk=1))
+    reacher = MaMuJoCoInstance(mamujoco.parallel_env("Reacher", "2x1", agent_obsk=1))
+    with pytest.raises(ValueError, match="one scenario"):
+        MaMuJoCoBatch([walker, reacher])
+    other = MaMuJoCoInstance(
+        mamujoco.parallel_env("Walker2d", "2x3", agent_obsk=1, healthy_reward=2.0)
+    )
+    with pytest.raises(ValueError, match="different parameters"):
+        MaMuJoCoBatch([walker, other])
+    with pytest.raises(ValueError, match="at least one"):
+        MaMuJoCoBatch([])
 
 
 def _deterministic_policy(td):

@@ -371,7 +371,7 @@ def test_paper_sweep_summary_recovery_ratios(tmp_path):
     # a run override names the run's folders as the task config's run would
     second = experiment_config(task_config, "c_noise", "out", ["run=second_seed_set"])
     assert second.out_dir == os.path.join("out", "second_seed_set", "c_noise")
-    assert second.cells_dir == os.path.join("out", "second_seed_set", "cells")
+    assert second.cells_dir == os.path.join("out", "cells"), "one store for all runs under out"
     moved = experiment_config(task_config, "c_noise", "out", ["run=x", "out_dir=elsewhere"])
     assert moved.out_dir == "elsewhere" and moved.run == "x"
     assert config.out_dir == "out/t_x/c_noise"

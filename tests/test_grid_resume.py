@@ -110,6 +110,44 @@ def test_undelayed_once_per_seed_and_the_context_once_per_run(tmp_path, evaluati
 
 
 @needs_policy
+def test_runs_that_differ_in_the_world_model_share_the_jobs_that_do_not_run_it(
+    tmp_path, evaluations
+):
+    """A ``*_per_block`` run beside the task's default (same store, another world model): its
+    undelayed, stale and kinematic jobs are the default run's cells, with the same numbers as run
+    alone; its GRU jobs run, and differ."""
+    models = [
+        "artifacts/world_models/vmas_balance.pt",
+        "artifacts/world_models/vmas_balance_joint.pt",
+    ]
+    if not all(os.path.exists(m) for m in models):
+        pytest.skip("needs the balance world models")
+    base = {
+        **TINY,
+        "methods": ["undelayed", "stale", "kinematic", "gru_kalman"],
+        "settings": ["fixed:3"],
+        "cells_dir": str(tmp_path / "cells"),
+    }
+    first = run_experiment({**base, "world_model": models[0], "out_dir": str(tmp_path / "a")})
+    evaluations.clear()
+    second = run_experiment({**base, "world_model": models[1], "out_dir": str(tmp_path / "b")})
+    assert sorted(evaluations) == [("gru_kalman", "fixed:3", 0), ("gru_kalman", "fixed:3", 1)]
+    evaluations.clear()
+    alone = run_experiment(
+        {**base, "world_model": models[1], "out_dir": str(tmp_path / "c"), "resume": False}
+    )
+    assert len(evaluations) == 2 * 4, "resume=false: every job of the run"
+    assert alone == [{**row, "task": row["task"]} for row in second], "reused cells: same numbers"
+
+    def by_method(rows, method):
+        return [r["mean_return"] for r in rows if r["method"] == method]
+
+    for method in ("undelayed", "stale", "kinematic"):
+        assert by_method(first, method) == by_method(second, method), method
+    assert by_method(first, "gru_kalman") != by_method(second, "gru_kalman")
+
+
+@needs_policy
 def test_paper_experiments_of_a_task_share_the_jobs_they_have_in_common(
     tmp_path, evaluations, monkeypatch
 ):
@@ -138,7 +176,7 @@ def test_paper_experiments_of_a_task_share_the_jobs_they_have_in_common(
     ], "one undelayed rollout per seed for both experiments"
     assert evaluations.count(("stale", "fixed:3", 0)) == 1
     assert len(evaluations) == 2 * (1 + 2 * 2) + 2 * 1, "c_noise ran only its noise setting"
-    assert (out / "vmas_balance" / "cells").is_dir()
+    assert (out / "cells").is_dir(), "one store for every run under --out"
 
     evaluations.clear()
     for name in ("a_fixed_delay", "c_noise"):  # each alone, nothing reused
@@ -305,12 +343,23 @@ def test_the_fingerprint_follows_the_checkpoint_files_and_not_the_grid(tmp_path)
     assert key() != base, "new policy weights: a new fingerprint"
     policy.write_bytes(b"weights 1")
     assert key() == base
+
+    def gru_key(**changes) -> str:
+        store = CellStore(tmp_path, run_fingerprint({**config, **changes}))
+        return store.key(("gru_kalman", parse_setting("fixed:6"), 0))
+
+    gru_base = gru_key()
     model.write_bytes(b"model 2")
-    assert key() != base, "new world-model weights: a new fingerprint"
+    assert gru_key() != gru_base, "new world-model weights: a new fingerprint of a GRU job"
+    assert key() == base, "... and the same one of a job without the world model"
     no_gru = ["undelayed", "stale"]
     assert key(methods=no_gru) == key(methods=no_gru, world_model="other.pt"), (
         "an unused world model is not an input"
     )
+    other = tmp_path / "other.pt"
+    other.write_bytes(b"model 3")
+    assert key() == key(world_model=str(other)), "a job without the world model: not an input"
+    assert gru_key() != gru_key(world_model=str(other)), "a GRU job: the world model is an input"
     store = CellStore(tmp_path, run_fingerprint(config))
     trace = "artifacts/network/n6_50hz_load.npz"
     if os.path.exists(trace):

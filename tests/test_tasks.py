@@ -259,7 +259,7 @@ def test_inverted_pendulum_is_gymnasiums_task_without_smoothing():
     env = make_env(task, num_envs=2, seed=0, max_steps=5)
     assert get_layout(task)["agent"].local_index.numel() == 0  # every feature is delayed
     td = env.reset()
-    gym_env = env.instances[0].env.single_agent_env.unwrapped
+    gym_env = env.batch.instances[0].env.single_agent_env.unwrapped
     assert gym_env.spec.id == "InvertedPendulum-v5"
     action = torch.tensor([[[0.7]], [[-0.3]]])
     td["agent", "action"] = action

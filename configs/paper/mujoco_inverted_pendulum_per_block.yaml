@@ -1,16 +1,18 @@
 # Gymnasium InvertedPendulum-v5: sensor latency on a single agent (its whole state, one packet per
 # step, delayed and lost), the shipped PPO policy and the world model without known inputs
-# (configs/world_model/mujoco_inverted_pendulum.yaml), 4 seeds x 25 episodes of 300 steps (a reduced
-# scale, so that the three experiments of both world models run in well under an hour on two CPU
-# cores):
+# (configs/world_model/mujoco_inverted_pendulum.yaml), at paper scale: 8 seeds x 50 episodes of 300
+# steps, the task's default experiments (a, b, c):
 # torchrl-delay-paper --task-config configs/paper/mujoco_inverted_pendulum_per_block.yaml \
-#     --experiments a_fixed_delay,b_random_loss,c_noise
+#     backend=process workers=2
 task: mujoco/InvertedPendulum-v5
 run: mujoco_InvertedPendulum-v5_per_block
 policy: artifacts/policies/mappo_mujoco_inverted_pendulum.pt
 world_model: artifacts/world_models/mujoco_InvertedPendulum-v5.pt
-seeds: [0, 1, 2, 3]
-episodes: 25
+seeds: [0, 1, 2, 3, 4, 5, 6, 7]
+episodes: 50
+# the 8 seeds of a (method, setting) in one env of 400 instances (faster; the same numbers as one
+# seed per roll-out up to float rounding: benchmarks/grid_speed.py)
+seed_batch: 8
 max_steps: 300
 # the filter this config's shipped results were measured with: R = 0.4 Q (the rule of the authors'
 # reference code) and the world model for every block of gru_kalman. Remove it for the defaults: R

@@ -27,9 +27,10 @@ made it). ``KEY=VALUE`` overrides apply to every experiment's config. ``--task-c
 given several times: the experiments of every task then run as one grid, as a single task's
 experiments always do (:func:`~torchrl_delay.experiments.runner.run_grid`: every job not done yet
 in one pool of the ``backend``, ``process`` with ``workers=2`` for two cores or ``ray`` for a
-cluster, one progress bar and remaining time for the whole grid). The experiments of a run share
-``<out>/<run>/cells/``, each finished job's result keyed by a fingerprint of its config, code and
-checkpoints (:mod:`torchrl_delay.experiments.cells`): a job two experiments share runs once, and the
+cluster, one progress bar and remaining time for the whole grid). All runs under ``--out`` share
+``<out>/cells/``, each finished job's result keyed by a fingerprint of its config, code and
+checkpoints (:mod:`torchrl_delay.experiments.cells`): a job two experiments or two runs share (a
+``*_per_block`` config's jobs without the world model, beside the task's default) runs once, and the
 same command run again (after an interruption, or with more seeds) runs only the jobs not done yet
 (``resume=false``: all of them).
 

@@ -19,7 +19,9 @@ Instances implement the small :class:`AgentInstance` protocol: :class:`ParallelE
 any PettingZoo ``ParallelEnv``; :class:`MPEInstance` steps an mpe2 ``raw_env``'s world directly
 (what its AEC ``step`` does once per cycle, minus the agent-by-agent bookkeeping: about 2x faster,
 checked equal to the PettingZoo API in the tests); :class:`MaMuJoCoInstance` does the same for a
-MaMuJoCo ``parallel_env``, stepping its single-agent MuJoCo env directly. Agents driven by a fixed
+MaMuJoCo ``parallel_env``, stepping its single-agent MuJoCo env directly. An
+:class:`InstanceBatch` steps all instances at once (:class:`~torchrl_delay.envs.mpe_batch.MPEBatch`,
+:class:`~torchrl_delay.envs.mujoco_batch.MaMuJoCoBatch`). Agents driven by a fixed
 *scripted* policy (the prey of ``simple_tag``) act inside the instance: they have no action or
 reward entry, but their observation is reported under their group (``scripted_group_map``) for
 analysis.
@@ -95,8 +97,9 @@ class InstanceBatch(Protocol):
     :class:`~torchrl_delay.envs.mpe_batch.MPEBatch`): the same agents and spaces as
     :class:`AgentInstance`, and ``len()`` instances.
 
-    ``reset(indices, seeds)`` resets those instances; ``step(actions)`` takes ``[N, len(agents)]``
-    actions and returns the controlled agents' rewards ``[N, len(agents)]`` and the terminated and
+    ``reset(indices, seeds)`` resets those instances; ``step(actions)`` takes ``[N, U]`` actions
+    (each controlled agent's action flattened, in ``agents`` order: ``U = len(agents)`` for
+    discrete actions, the sum of the action sizes for boxes) and returns the controlled agents' rewards ``[N, len(agents)]`` and the terminated and
     truncated flags ``[N]``; ``observations()`` is each agent's ``[N, obs]`` observation, in
     ``agents + scripted_agents`` order, after the last reset or step.
     """
@@ -251,11 +254,13 @@ class MaMuJoCoInstance:
         self.env = env
         self.agents = list(env.possible_agents)
         self.scripted_agents = []
-        self._single = env.single_agent_env.unwrapped
-        self._max_steps = _time_limit(env.single_agent_env)
+        self.single = env.single_agent_env.unwrapped  # the MuJoCo env MaMuJoCo wraps
+        self.max_steps = _time_limit(env.single_agent_env)
         self._steps = 0
-        self._act_index = self._action_index()
-        self._gather: list[np.ndarray] | None = None
+        # the global action's entries in the agents' concatenated actions (None: one agent)
+        self.action_index = self._action_index()
+        # per agent, indices into [qpos, qvel, qfrc_actuator] (None: MaMuJoCo's builder)
+        self.gather: list[np.ndarray] | None = None
         self._checked = False
 
     def observation_space(self, agent: str):
@@ -287,7 +292,7 @@ class MaMuJoCoInstance:
         """
         from gymnasium_robotics.envs.multiagent_mujoco.obsk import build_obs
 
-        env, data = self.env, self._single.data
+        env, data = self.env, self.single.data
         nq, nv = data.qpos.size, data.qvel.size
         size = nq + 2 * nv
         probe = SimpleNamespace(
@@ -309,13 +314,15 @@ class MaMuJoCoInstance:
             out.append(idx.astype(np.int64))
         return out
 
-    def _observe(self, single_obs: np.ndarray) -> list[np.ndarray]:
+    def observe(self, single_obs: np.ndarray | None) -> list[np.ndarray]:
+        """Every agent's observation from the current MuJoCo data (``single_obs``: the single-agent
+        env's own observation, what a single-agent scenario sees)."""
         if self.env.agent_obsk is None:
             return [single_obs]
-        if self._gather is not None:
-            data = self._single.data
+        if self.gather is not None:
+            data = self.single.data
             flat = np.concatenate([data.qpos, data.qvel, data.qfrc_actuator])
-            return [flat[i] for i in self._gather]
+            return [flat[i] for i in self.gather]
         return [self.env._get_obs_agent(i) for i in range(len(self.agents))]
 
     def reset(self, seed: int | None) -> list[np.ndarray]:
@@ -324,22 +331,22 @@ class MaMuJoCoInstance:
         if not self._checked and self.env.agent_obsk is not None:
             # plan the gather once, and keep it only if it reproduces MaMuJoCo's own observations
             self._checked = True
-            self._gather = self._plan_gather()
-            if self._gather is not None:
-                mine = self._observe(None)
+            self.gather = self._plan_gather()
+            if self.gather is not None:
+                mine = self.observe(None)
                 if any(not np.array_equal(m, observations[a]) for m, a in zip(mine, self.agents)):
-                    self._gather = None
+                    self.gather = None
         return [observations[a] for a in self.agents]
 
     def step(self, actions: Sequence) -> tuple[list[np.ndarray], list[float], bool, bool]:
         flat = np.concatenate([np.asarray(a, dtype=np.float64).reshape(-1) for a in actions])
-        if self._act_index is not None:
-            flat = flat[self._act_index]
-        obs, reward, terminated, truncated, _ = self._single.step(flat)
+        if self.action_index is not None:
+            flat = flat[self.action_index]
+        obs, reward, terminated, truncated, _ = self.single.step(flat)
         self._steps += 1
-        truncated = bool(truncated) or self._steps >= self._max_steps
+        truncated = bool(truncated) or self._steps >= self.max_steps
         reward = float(reward)
-        return self._observe(obs), [reward] * len(self.agents), bool(terminated), truncated
+        return self.observe(obs), [reward] * len(self.agents), bool(terminated), truncated
 
 
 def _time_limit(env) -> float:
@@ -579,8 +586,8 @@ class MultiAgentBatchEnv(EnvBase):
             columns = [None] * len(self.batch.agents)
             for g, idx in self._act_index.items():
                 for k, j in enumerate(idx):
-                    columns[j] = actions[g][:, k]
-            rewards, terminated, truncated = self.batch.step(np.stack(columns, axis=1))
+                    columns[j] = actions[g][:, k].reshape(len(self.batch), -1)
+            rewards, terminated, truncated = self.batch.step(np.concatenate(columns, axis=1))
             self._write_obs(slice(None), self.batch.observations())
             self._rew_buf[:] = rewards
             self._term_buf[:], self._trunc_buf[:] = terminated, truncated

@@ -24,8 +24,9 @@ task                            backend                                  groups 
 Batching: every task has batch ``[num_envs]`` (also for ``num_envs=1``). VMAS is natively vectorised;
 the mpe2 and MaMuJoCo tasks are :class:`~torchrl_delay.envs.batched.MultiAgentBatchEnv` over
 ``num_envs`` instances (mpe2's worlds stepped together as arrays by
-:class:`~torchrl_delay.envs.mpe_batch.MPEBatch`, MaMuJoCo's in one loop; both faster than TorchRL's
-``PettingZooWrapper``, whose keys they keep), seeded distinctly through ``set_seed(seed)`` (independent per-instance seeds spawned from ``seed``). To spread
+:class:`~torchrl_delay.envs.mpe_batch.MPEBatch`, MaMuJoCo's by
+:class:`~torchrl_delay.envs.mujoco_batch.MaMuJoCoBatch`: MuJoCo's step per instance, rewards and
+observations as arrays; both faster than TorchRL's ``PettingZooWrapper``, whose keys they keep), seeded distinctly through ``set_seed(seed)`` (independent per-instance seeds spawned from ``seed``). To spread
 instances over processes, put ``make_env`` in a :class:`~torchrl.envs.ParallelEnv` yourself.
 
 Notes:
@@ -237,16 +238,21 @@ def _make_mamujoco(
     from torchrl.envs import TransformedEnv
 
     from torchrl_delay.envs.batched import MaMuJoCoInstance, MultiAgentBatchEnv
+    from torchrl_delay.envs.mujoco_batch import MaMuJoCoBatch
     from torchrl_delay.envs.transforms import ActionSmoothing
 
     kwargs = _episode_length(kwargs, "max_episode_steps")
     if agent_conf is not None:  # MaMuJoCo ignores agent_obsk for a single-agent task
         kwargs.setdefault("agent_obsk", 1)
-    instances = [
-        MaMuJoCoInstance(mamujoco_v1.parallel_env(scenario, agent_conf, **kwargs))
-        for _ in range(num_envs)
-    ]
-    agents = instances[0].agents
+    # the instances stepped together (MuJoCo's step per instance, rewards and observations as
+    # arrays; equal to MaMuJoCo's PettingZoo API in the tests)
+    instances = MaMuJoCoBatch(
+        [
+            MaMuJoCoInstance(mamujoco_v1.parallel_env(scenario, agent_conf, **kwargs))
+            for _ in range(num_envs)
+        ]
+    )
+    agents = instances.agents
     # Reacher's agents see 7 and 10 features: they cannot share a (stacked) group.
     groups = {a: [a] for a in agents} if scenario == "Reacher" else {"agent": list(agents)}
     env = MultiAgentBatchEnv(instances, groups, device=device, seed=seed)

@@ -8,9 +8,9 @@ everything its number depends on:
 * the config fields that change numbers: all but the execution fields
   (:data:`~torchrl_delay.experiments.config.EXECUTION_FIELDS`) and the grid axes ``methods``,
   ``settings`` and ``seeds``, which only say *which* jobs run (a job's own method, setting and seed
-  are in the fingerprint); of ``methods`` only whether a ``gru_*`` method runs is kept, since that
-  decides whether the experiment's context loads the world model (``world_model`` is kept only
-  then);
+  are in the fingerprint); the world model (the ``world_model`` field, its checkpoints' content, a
+  world model passed as an object) only in the fingerprints of the jobs that run it, the ``gru_*``
+  methods;
 * the job: method, setting and seed, and with ``seed_batch`` above 1 the seeds whose episodes
   share its roll-out (its float rounding depends on them);
 * the content (SHA-256) of every file the job reads: the policy checkpoint, the world-model
@@ -29,10 +29,17 @@ grid (``out_dir``, method, setting, seed), because then a stored result is reuse
 computation would give the same number: a changed config field, checkpoint or line of code gives a
 new key and the job runs again, while a grid that only grows (more seeds, another setting, another
 experiment of the paper on the same task) reuses every job it shares with the runs before. The
-paper's command (``torchrl-delay-paper``) gives every experiment of a task one store,
-``<out>/<run>/cells/``, so the undelayed baseline of a seed, which does not depend on the delay
-setting, is evaluated once for all of the task's experiments, and so are the jobs two experiments
-share (``stale`` at fixed delays 6 and 12 in ``a_fixed_delay`` and ``c_noise``).
+paper's command (``torchrl-delay-paper``) gives all its runs one store, ``<out>/cells/``, so the
+undelayed baseline of a seed, which does not depend on the delay setting, is evaluated once for all
+of the task's experiments, and so are the jobs two experiments share (``stale`` at fixed delays 6
+and 12 in ``a_fixed_delay`` and ``c_noise``).
+
+*Decision*: a job that does not run the world model (``undelayed``, ``stale``, ``kinematic``) has
+none of it in its fingerprint, because its number does not depend on it (the context loads the
+world model without drawing random numbers, after the calibration roll-out's env and policy are
+built, and every job seeds its own generators): two runs of one task that differ only in the world
+model (the ``*_per_block`` configs beside a task's default) share those jobs when they share a
+store, and the paper's command gives all its runs one store, ``<out>/cells/``.
 
 *Decision*: what cannot be fingerprinted (a lambda or a nested function passed as an object: its
 closure is not visible) turns the store off for the run, with a warning, because a wrong reuse
@@ -71,10 +78,12 @@ from typing import Any
 
 import torch
 
+from torchrl_delay.experiments.settings import uses_world_model
+
 __all__ = ["CELL_FORMAT", "CellStore", "file_digest", "package_digest", "run_fingerprint"]
 
 #: The cell file format; a change of it (or of what a fingerprint holds) makes every cell new.
-CELL_FORMAT = 1
+CELL_FORMAT = 2
 
 #: The result fields a cell holds (those of a results row that are numbers of the job).
 RESULT_FIELDS = ("mean_return", "std_return", "episodes")
@@ -209,24 +218,27 @@ def run_fingerprint(config: Mapping, objects: Mapping | None = None) -> dict | N
     from torchrl_delay.experiments.config import EXECUTION_FIELDS
 
     objects = dict(objects or {})
-    uses_world_model = any(m.startswith("gru") for m in config["methods"])
     fields = {
         k: v
         for k, v in config.items()
-        if k not in EXECUTION_FIELDS and k not in ("methods", "settings", "seeds")
+        if k not in EXECUTION_FIELDS and k not in ("methods", "settings", "seeds", "world_model")
     }
-    if not uses_world_model:
-        fields.pop("world_model", None)
-        objects.pop("world_model", None)
+    # what the world model adds to the fingerprint of a job that runs it
+    world_model: dict[str, Any] = {}
+    if any(uses_world_model(m) for m in config["methods"]):
+        model = config.get("world_model")
+        world_model["field"] = model
+        if "world_model" not in objects:
+            paths = model.values() if isinstance(model, Mapping) else [model]
+            world_model["files"] = {
+                os.fspath(p): file_digest(p) for p in paths if isinstance(p, (str, os.PathLike))
+            }
+    wm_object = objects.pop("world_model", None)
     files: dict[str, str | None] = {}
-    model = config.get("world_model")
-    if uses_world_model and "world_model" not in objects:
-        paths = model.values() if isinstance(model, Mapping) else [model]
-        files.update(
-            {os.fspath(p): file_digest(p) for p in paths if isinstance(p, (str, os.PathLike))}
-        )
     specs: dict[str, Any] = {}
     try:
+        if wm_object is not None and world_model:
+            world_model["object"] = _object_digest(wm_object)
         policy = config.get("policy")
         if "policy" not in objects and isinstance(policy, str):
             specs["policy"] = _spec_digest(policy)
@@ -249,7 +261,7 @@ def run_fingerprint(config: Mapping, objects: Mapping | None = None) -> dict | N
     return {
         "format": CELL_FORMAT,
         "config": fields,
-        "uses_world_model": uses_world_model,
+        "world_model": world_model,
         "files": files,
         "factories": {k: v for k, v in specs.items() if v is not None},
         "objects": digests,
@@ -303,7 +315,10 @@ class CellStore:
         job_record = {"method": method, "setting": name, "seed": int(seed)}
         if int(seed) in self._group:
             job_record["rollout_seeds"] = self._group[int(seed)]
-        return {**self.base, "job": job_record, "setting_files": files}
+        base = dict(self.base)
+        if not uses_world_model(method):  # its number does not depend on the world model
+            base["world_model"] = {}
+        return {**base, "job": job_record, "setting_files": files}
 
     def key(self, job: tuple) -> str:
         """The job's cell name: the SHA-256 of its fingerprint."""

@@ -104,7 +104,13 @@ from torchrl_delay.experiments.config import (
     filter_kwargs,
 )
 from torchrl_delay.experiments.published import published_reference
-from torchrl_delay.experiments.settings import METHODS, DelaySetting, parse_method, parse_setting
+from torchrl_delay.experiments.settings import (
+    METHODS,
+    DelaySetting,
+    parse_method,
+    parse_setting,
+    uses_world_model,
+)
 from torchrl_delay.filtering import BeliefFilter, DampedKinematic, ZeroOrderHold, one_step_error
 from torchrl_delay.filtering.models import action_classes, known_inputs_of
 from torchrl_delay.filtering.selection import choose_from_errors, open_loop_errors, rollout_data
@@ -155,7 +161,7 @@ class _Context:
         for t in policy_input_transforms(self.policy, self.layout):  # a delay-trained policy's
             env.append_transform(t)
         self.world_model = None
-        if any(m.startswith("gru") for m in config["methods"]):
+        if any(uses_world_model(m) for m in config["methods"]):
             self.world_model = objects.get("world_model") or _load_world_models(
                 config["world_model"], task, self.layout
             )

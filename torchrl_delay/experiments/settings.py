@@ -118,7 +118,14 @@ from torchrl_delay.channel.models import (
 from torchrl_delay.channel.trace import NetworkTrace, trace_models
 from torchrl_delay.layouts.base import GroupLayout, ObservationLayout
 
-__all__ = ["METHODS", "DelaySetting", "MethodSpec", "parse_method", "parse_setting"]
+__all__ = [
+    "METHODS",
+    "DelaySetting",
+    "MethodSpec",
+    "parse_method",
+    "parse_setting",
+    "uses_world_model",
+]
 
 METHODS = ("undelayed", "stale", "kinematic", "gru_alone", "gru_kalman")
 
@@ -465,8 +472,24 @@ class MethodSpec:
     horizon: int | None = None
     lookahead: int | str = 0  # steps, or "cmd": the setting's typical command delay
 
+    @property
+    def uses_world_model(self) -> bool:
+        """Whether the method runs the world model (GRU alone, GRU–Kalman)."""
+        return self.base in _WORLD_MODEL
+
+
+def uses_world_model(method: str) -> bool:
+    """Whether the method ``method`` (a :func:`parse_method` spec) runs the world model.
+
+    Example:
+        >>> uses_world_model("gru_kalman:h=3"), uses_world_model("kinematic:a=cmd")
+        (True, False)
+    """
+    return parse_method(method).uses_world_model
+
 
 _FILTERING = ("kinematic", "gru_alone", "gru_kalman")
+_WORLD_MODEL = ("gru_alone", "gru_kalman")
 _METHOD_OPTIONS = {"h": "horizon", "a": "lookahead"}
 
 

@@ -31,9 +31,11 @@ beside. :data:`PAPER_SCOPE` names the experiments the paper ran on a subset of t
 Outputs go to ``<out_root>/<run>/<experiment>/`` (the runner's CSV, JSON, Markdown, PNG), ``<run>`` the
 task config's ``run`` (a second policy on the same task, e.g. ``mpe_simple_tag_v3_chase``) or the task
 with ``/`` → ``_``; the tables label a run by its task, and by ``task [run]`` when the names differ.
-The experiments of a run share one store of finished jobs, ``<out_root>/<run>/cells/``
+All runs under one ``out_root`` share one store of finished jobs, ``<out_root>/cells/``
 (:mod:`~torchrl_delay.experiments.cells`): a job two experiments both list (the undelayed baseline of
-a seed, ``stale`` at fixed delay 6) is evaluated once, and a re-run skips every job already done.
+a seed, ``stale`` at fixed delay 6) is evaluated once, so is a job two runs of a task share (the
+``undelayed``, ``stale`` and ``kinematic`` jobs of a ``*_per_block`` config and the task's default,
+which differ only in the world model), and a re-run skips every job already done.
 :func:`summary_table` reads every ``a_fixed_delay/results.csv`` below ``out_root`` and gives, per
 task, the recovery ratio ρ = (R − R_stale)/(R_undelayed − R_stale) at delays 6 and 12 for GRU–Kalman,
 the damped kinematic Kalman filter and GRU alone, and ρ averaged over delays 2..12 (delays whose cost is
@@ -47,7 +49,7 @@ Example:
     ['a_fixed_delay', 'b_random_loss', 'c_noise']
     >>> config = experiment_config(ExperimentConfig("vmas/balance"), "c_noise", "outputs/paper")
     >>> config.out_dir, config.cells_dir
-    ('outputs/paper/vmas_balance/c_noise', 'outputs/paper/vmas_balance/cells')
+    ('outputs/paper/vmas_balance/c_noise', 'outputs/paper/cells')
 """
 
 from __future__ import annotations
@@ -136,8 +138,9 @@ def experiment_config(
     The experiment sets ``settings`` and ``methods``; ``out_dir`` is
     ``<out_root>/<run>/<experiment>`` (``run``: the task config's, or the task, or your env's
     factory, with every character other than letters, digits, ``.``, ``_`` and ``-`` → ``_``);
-    ``cells_dir``, unless the task config names one, is ``<out_root>/<run>/cells``, one store for
-    all experiments of the run.
+    ``cells_dir``, unless the task config names one, is ``<out_root>/cells``, one store for all
+    runs under ``out_root`` (a job's fingerprint holds everything its number depends on, so runs
+    share exactly the jobs that give the same numbers).
     """
     if experiment not in EXPERIMENTS:
         raise ValueError(f"unknown experiment {experiment!r}; choose from {sorted(EXPERIMENTS)}.")
@@ -151,7 +154,7 @@ def experiment_config(
         "out_dir": os.path.join(out_root, slug, experiment),
     }
     if config["cells_dir"] is None:
-        config["cells_dir"] = os.path.join(out_root, slug, "cells")
+        config["cells_dir"] = os.path.join(out_root, "cells")
     return load_config(ExperimentConfig, config, overrides)
 
 
