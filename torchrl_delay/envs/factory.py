@@ -246,13 +246,12 @@ def _make_mamujoco(
         kwargs.setdefault("agent_obsk", 1)
     # the instances stepped together (MuJoCo's step per instance, rewards and observations as
     # arrays; equal to MaMuJoCo's PettingZoo API in the tests)
-    instances = MaMuJoCoBatch(
-        [
-            MaMuJoCoInstance(mamujoco_v1.parallel_env(scenario, agent_conf, **kwargs))
-            for _ in range(num_envs)
-        ]
-    )
-    agents = instances.agents
+    members = [
+        MaMuJoCoInstance(mamujoco_v1.parallel_env(scenario, agent_conf, **kwargs))
+        for _ in range(num_envs)
+    ]
+    agents = members[0].agents
+    instances = MaMuJoCoBatch(members)
     # Reacher's agents see 7 and 10 features: they cannot share a (stacked) group.
     groups = {a: [a] for a in agents} if scenario == "Reacher" else {"agent": list(agents)}
     env = MultiAgentBatchEnv(instances, groups, device=device, seed=seed)
