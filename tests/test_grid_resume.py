@@ -137,7 +137,7 @@ def test_runs_that_differ_in_the_world_model_share_the_jobs_that_do_not_run_it(
         {**base, "world_model": models[1], "out_dir": str(tmp_path / "c"), "resume": False}
     )
     assert len(evaluations) == 2 * 4, "resume=false: every job of the run"
-    assert alone == [{**row, "task": row["task"]} for row in second], "reused cells: same numbers"
+    assert alone == second, "reused cells: same numbers"
 
     def by_method(rows, method):
         return [r["mean_return"] for r in rows if r["method"] == method]
