@@ -266,3 +266,23 @@ def test_evaluate_policies_runs_a_recurrent_policy_through_its_inputs():
     inputs = lambda: policy_input_transforms(policy, get_layout(task))  # noqa: E731
     expected = evaluate_policy(policy, task, 4, 7, env_kwargs, transforms=inputs)
     assert torch.allclose(rets, expected)
+
+
+def test_evaluate_policy_runs_a_recurrent_policy_through_its_own_inputs_by_default():
+    """Without ``transforms`` a shipped recurrent QMIX evaluates as with its input transforms (it
+    used to stop with a missing-key error for its hidden state), and a feed-forward policy's
+    numbers do not change."""
+    import torch
+
+    from torchrl_delay.layouts import get_layout
+    from torchrl_delay.policies import evaluate_policy, load_policy, policy_input_transforms
+
+    task, env_kwargs = "mpe/simple_spread_v3", {"max_steps": 10}
+    policy = load_policy("artifacts/policies/qmix_rnn_mpe_simple_spread_v3.pt")
+    inputs = lambda: policy_input_transforms(policy, get_layout(task))  # noqa: E731
+    default = evaluate_policy(policy, task, 4, 7, env_kwargs)
+    assert torch.equal(default, evaluate_policy(policy, task, 4, 7, env_kwargs, transforms=inputs))
+    feed_forward = load_policy("artifacts/policies/qmix_mpe_simple_spread_v3.pt")
+    assert not policy_input_transforms(feed_forward, get_layout(task))
+    plain = evaluate_policy(feed_forward, task, 4, 7, env_kwargs)
+    assert torch.equal(plain, evaluate_policy(feed_forward, task, 4, 7, env_kwargs, transforms=list))

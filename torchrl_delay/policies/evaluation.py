@@ -21,6 +21,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_delay.envs import make_env
 from torchrl_delay.envs.evaluate import episode_returns
 from torchrl_delay.layouts import get_layout
+from torchrl_delay.policies.inputs import policy_input_transforms
 from torchrl_delay.seeding import SeededTransformedEnv
 
 __all__ = ["FINAL_EVAL_KIND", "evaluate_policy", "held_out_evaluation"]
@@ -49,7 +50,15 @@ def evaluate_policy(
         env_kwargs: env kwargs; ``max_steps`` is the episode length and is required.
         deterministic: ``ExplorationType.DETERMINISTIC`` (else ``RANDOM``).
         transforms: builds the transforms the episodes run behind (e.g. a delay-trained policy's
-            training channel and input transforms), seeded from ``seed`` too; ``None``: none.
+            training channel and input transforms), seeded from ``seed`` too; ``None``: the
+            policy's own input transforms
+            (:func:`~torchrl_delay.policies.inputs.policy_input_transforms`: a recurrent agent's
+            state; none for most policies).
+
+    *Decision*: given ``transforms`` are used as they are (they include the policy's inputs, as the
+    trainer's do), and only their absence falls back to the policy's own, because a shipped
+    recurrent policy must evaluate with the call a feed-forward one takes, and appending its inputs
+    to a list that already has them would run them twice.
     """
     if "max_steps" not in env_kwargs:
         raise ValueError(
@@ -59,8 +68,12 @@ def evaluate_policy(
     with torch.random.fork_rng(devices=[]), set_exploration_type(mode):
         torch.manual_seed(seed)
         env = make_env(task, num_envs=max(2, int(num_episodes)), seed=seed, **env_kwargs)
-        if transforms is not None:
-            env = SeededTransformedEnv(env, Compose(*transforms()))
+        if transforms is None:
+            inputs = policy_input_transforms(policy, get_layout(task))
+        else:
+            inputs = list(transforms())
+        if inputs:
+            env = SeededTransformedEnv(env, Compose(*inputs))
             env.set_seed(seed)
         try:
             return episode_returns(
