@@ -285,4 +285,6 @@ def test_evaluate_policy_runs_a_recurrent_policy_through_its_own_inputs_by_defau
     feed_forward = load_policy("artifacts/policies/qmix_mpe_simple_spread_v3.pt")
     assert not policy_input_transforms(feed_forward, get_layout(task))
     plain = evaluate_policy(feed_forward, task, 4, 7, env_kwargs)
-    assert torch.equal(plain, evaluate_policy(feed_forward, task, 4, 7, env_kwargs, transforms=list))
+    assert torch.equal(
+        plain, evaluate_policy(feed_forward, task, 4, 7, env_kwargs, transforms=list)
+    )
