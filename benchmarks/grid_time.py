@@ -23,6 +23,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
+from importlib.metadata import version
 from pathlib import Path
 
 from torchrl_delay.config import config_to_dict, load_config
@@ -78,6 +81,14 @@ def main(argv: list[str] | None = None) -> None:
         rows.append((path, config, len(mine), steps, seconds))
     total = sum(r[4] for r in rows)
     lines = [
+        "# The paper grid's wall time",
+        "",
+        f"Machine: {os.cpu_count()} CPU cores, {platform.machine()}, torch {version('torch')}. "
+        "Each job's seconds are its share of the grid's wall time (the time since the previous "
+        "batch of jobs finished, split over the batch), so the rows add up to the wall time "
+        "whatever the backend; a job that two configs of a task share (one without the world "
+        "model) counts for the config listed first.",
+        "",
         "| task config | seeds x episodes x steps | jobs | instance-steps (at most) | wall seconds "
         "| share |",
         "|---|---|---|---|---|---|",

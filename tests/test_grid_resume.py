@@ -508,3 +508,42 @@ def test_an_env_that_cannot_be_seeded_by_segments_runs_a_batch_seed_by_seed(tmp_
     assert sorted(evaluations) == sorted((r["method"], r["setting"], r["seed"]) for r in rows)
     run_experiment({**TINY, "out_dir": str(tmp_path / "a")})
     assert _csv(tmp_path / "a") == _csv(tmp_path / "b")
+
+
+@needs_policy
+def test_grid_time_splits_a_grids_cells_over_its_task_configs(tmp_path, capsys):
+    """benchmarks/grid_time.py: every cell of a grid of two task configs counts once, for the
+    config it belongs to, and the rows add up to the cells' seconds."""
+    import importlib.util
+
+    import yaml
+
+    spec = importlib.util.spec_from_file_location(
+        "grid_time", Path(__file__).resolve().parents[1] / "benchmarks" / "grid_time.py"
+    )
+    grid_time = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(grid_time)
+    other = {**TINY, "episodes": 3, "settings": ["fixed:2"], "seeds": [3]}
+    paths = []
+    for name, config in (("tiny", TINY), ("other", other)):
+        paths.append(tmp_path / f"{name}.yaml")
+        paths[-1].write_text(yaml.safe_dump(config))
+    cells_dir = tmp_path / "grid" / "cells"
+    runner.run_grid(
+        [
+            {**TINY, "out_dir": str(tmp_path / "grid" / "a"), "cells_dir": str(cells_dir)},
+            {**other, "out_dir": str(tmp_path / "grid" / "b"), "cells_dir": str(cells_dir)},
+        ]
+    )
+    stored = [json.loads(p.read_text()) for p in cells_dir.glob("*.json")]
+    assert len(stored) == N_JOBS + 1 + 2
+    out = tmp_path / "grid_time.md"
+    argv = ["--out", str(tmp_path / "grid"), "--wall", "12", "--command", "the grid's command"]
+    grid_time.main([*argv, "--configs", *map(str, paths), "--write", str(out)])
+    text = out.read_text()
+    rows = [line.split(" | ") for line in text.splitlines() if line.startswith("| `")]
+    assert [int(r[2]) for r in rows] == [N_JOBS, 1 + 2], "jobs per config"
+    assert [r[3] for r in rows] == [f"{N_JOBS * 2 * 5:,}", f"{3 * 3 * 5:,}"], "instance-steps"
+    total = sum(c["seconds"] for c in stored)
+    assert f"Cells' seconds in all: {total:.0f} s" in text
+    assert "cells of no listed config: 0" in text and "the grid's command" in text
