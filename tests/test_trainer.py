@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 
 import pytest
 import torch
@@ -70,6 +71,31 @@ def test_resume_to_2n_matches_a_straight_run_of_2n(tmp_path, train, tiny):
     assert "updates" not in resumed or resumed["updates"] == straight["updates"]
 
 
+def test_the_curve_evaluation_changes_neither_training_nor_selection(tmp_path):
+    """``curve_episodes``: every evaluation row gains ``curve_return`` (the shipped iteration's is
+    the shipped policy's return on curve_episodes episodes of seed eval_seed + 2), and the run
+    trains, selects and ships exactly what the same run without it does."""
+    from torchrl_delay.policies import evaluate_policy, load_policy
+
+    tiny = {**QMIX_TINY, "total_frames": 40, "eval_seed": 5}
+    plain = train_qmix(tiny, tmp_path / "plain", verbose=False)
+    curved = train_qmix({**tiny, "curve_episodes": 3}, tmp_path / "curved", verbose=False)
+    rows = [_curve(tmp_path / d / f"{tiny['name']}_curve.csv") for d in ("plain", "curved")]
+    keys = ("frames", "train_episode_reward", "eval_return")
+    assert [[r[k] for k in keys] for r in rows[0]] == [[r[k] for k in keys] for r in rows[1]]
+    assert all(bool(r["curve_return"]) == bool(r["eval_return"]) for r in rows[1])
+    assert "curve_return" not in rows[0][0]
+    assert plain["best"] == curved["best"]
+    policies = [load_policy(tmp_path / d / f"{tiny['name']}.pt") for d in ("plain", "curved")]
+    for a, b in zip(policies[0].state_dict().values(), policies[1].state_dict().values()):
+        assert torch.equal(a, b)
+    shipped = next(r for r in rows[1] if int(r["iteration"]) == curved["best"]["iteration"])
+    rets = evaluate_policy(policies[1], tiny["task"], 3, tiny["eval_seed"] + 2, tiny["env"])
+    assert float(shipped["curve_return"]) == pytest.approx(float(rets.mean()), abs=1e-6)
+    with pytest.raises(ValueError, match="curve_episodes must be 0"):
+        train_qmix({**tiny, "curve_episodes": 1}, tmp_path / "bad", verbose=False)
+
+
 def test_outputs_default_to_outputs_policies(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     summary = train_mappo({**MAPPO_TINY, "total_frames": 40}, verbose=False)
@@ -134,3 +160,29 @@ def test_evaluate_policies_cli_writes_under_outputs(tmp_path, monkeypatch):
     assert "| vmas/balance | tiny |" in table
     evaluate_policies.evaluate(["--dir", "shipped", "--episodes", "100", "--write", "q.md"])
     assert (tmp_path / "q.md").read_text() == table
+
+
+def test_curve_collapse_reads_a_rise_a_plateau_and_a_fall_on_either_sign(capsys):
+    """benchmarks/curve_collapse.py: a plateau within the tolerance passes, a fall past it does
+    not, negative returns read as positive ones shifted, and the shipped Spread curve's largest
+    fall is the one its diagnosis reports."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("curve", root / "benchmarks/curve_collapse.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    frames = list(range(8))
+    rise = [0.0, 5.0, 9.0, 9.5, 9.2, 10.0, 9.4, 9.8]
+    steady = mod.collapse(frames, rise, random=0.0)
+    assert not steady["collapsed"] and steady["largest_fall"] == pytest.approx(0.6)
+    fall = mod.collapse(frames, [*rise[:6], 7.0, 7.5], random=0.0)
+    assert fall["collapsed"] and fall["fall_frames"] == 6
+    shifted = mod.collapse(frames, [v - 30.0 for v in rise], random=-30.0)
+    assert shifted["largest_fall"] == pytest.approx(steady["largest_fall"])
+    assert shifted["start_frames"] == steady["start_frames"]
+    with pytest.raises(ValueError, match="finite"):
+        mod.collapse(frames, [*rise[:7], math.nan], random=0.0)
+    mod.main([str(root / "artifacts/policies/qmix_rnn_mpe_simple_spread_v3_curve.csv")])
+    assert "largest fall below the running best is 1.93" in capsys.readouterr().out

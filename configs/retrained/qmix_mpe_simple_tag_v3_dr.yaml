@@ -27,6 +27,9 @@ total_frames: 400000
 eval_every: 10
 # episodes of each model-selection evaluation (seed eval_seed)
 eval_episodes: 100
+# episodes of a larger deterministic evaluation for the curve alone at every model-selection
+# evaluation (seed eval_seed + 2; curve_return in the curve, not used for selection); 0: none
+curve_episodes: 0
 # torch CPU threads of the training process
 num_threads: 1
 # train under delay (DR, + history/ages, + distillation; torchrl_delay.policies.delay_aware); null:

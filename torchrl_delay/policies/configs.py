@@ -230,6 +230,12 @@ class TrainConfig(PolicyConfig):
     eval_episodes: int = option(
         100, help="episodes of each model-selection evaluation (seed eval_seed)"
     )
+    curve_episodes: int = option(
+        0,
+        help="episodes of a larger deterministic evaluation for the curve alone at every "
+        "model-selection evaluation (seed eval_seed + 2; curve_return in the curve, not used for "
+        "selection); 0: none",
+    )
     num_threads: int = option(1, help="torch CPU threads of the training process")
     delay_training: DelayTrainingConfig | None = option(
         None,
@@ -241,6 +247,10 @@ class TrainConfig(PolicyConfig):
         super().__post_init__()
         require_range(self, ("num_envs", "eval_episodes"), 2)
         require_range(self, ("total_frames", "eval_every", "num_threads"), 1)
+        require(
+            self.curve_episodes == 0 or self.curve_episodes >= 2,
+            f"curve_episodes must be 0 (no curve evaluation) or >= 2, got {self.curve_episodes!r}",
+        )
 
 
 @dataclass

@@ -11,6 +11,15 @@ The :class:`Trainer` owns everything that is the same whatever is learnt:
   ``eval_episodes`` episodes of seed ``eval_seed``) and **model selection**: every new best is
   shipped with :func:`~torchrl_delay.policies.checkpoint.save_policy`, with its metadata (config,
   dims, frames, wall and CPU time, git commit);
+* optionally a larger **curve evaluation** at each of them (``curve_episodes`` episodes of seed
+  ``eval_seed + 2``, ``curve_return`` in the curve; it takes no part in model selection and its time
+  is not counted as training). *Decision*: a second evaluation rather than a larger selection one,
+  because the curve is where a collapse must show while selection only needs to rank checkpoints:
+  at 100 episodes the selection evaluation's standard error (about 0.4 on MPE Spread, 6 on Tag)
+  is as large as the fall a collapse criterion looks for, and the maximum of hundreds of such
+  evaluations sits several standard errors above the plateau, so only a larger evaluation tells a
+  falling policy from a noisy number; and selection stays as it was, so a run with the curve
+  evaluation trains and ships exactly what the same run without it does;
 * the **resume state** ``<name>_train_state.pt`` (the algorithm's state, RNG, counters, curve and
   best so far), written with each evaluation and at the end;
 * the training curve ``<name>_curve.csv`` and ``.png`` and torchrl
@@ -339,22 +348,7 @@ class Trainer:
         self.wall += t_collect + t_train
         last = self.frames + algo.frames_per_batch > cfg.total_frames
         if self.it % cfg.eval_every == 0 or last:
-            t0 = time.perf_counter()
-            rets = evaluate_policy(
-                algo.actor,
-                cfg.task,
-                cfg.eval_episodes,
-                cfg.eval_seed,
-                cfg.env,
-                transforms=self.eval_transforms(),
-            )
-            row["eval_return"] = float(rets.mean())
-            row["eval_return_std"] = float(rets.std())
-            self.wall += time.perf_counter() - t0
-            if row["eval_return"] > self.best["eval_return"]:
-                self.best = {"eval_return": row["eval_return"], "iteration": self.it}
-                self.best["frames"] = self.frames
-                self._ship(rets)
+            self._evaluate(row)
         row["wall_time_s"] = round(self.wall, 1)
         row["cpu_time_s"] = round(self.cpu(), 1)
         self.history.append(row)
@@ -371,6 +365,41 @@ class Trainer:
             f" wall {self.wall:.0f}s cpu {self.cpu():.0f}s"
         )
         return last
+
+    def _evaluate(self, row: dict) -> None:
+        """The model-selection evaluation into ``row`` (a new best is shipped), then the curve's
+        own evaluation (``curve_episodes``), whose time is left out of the run's wall and CPU
+        time so that runs with and without it cost the same."""
+        cfg, algo = self.config, self.algorithm
+        t0 = time.perf_counter()
+        rets = evaluate_policy(
+            algo.actor,
+            cfg.task,
+            cfg.eval_episodes,
+            cfg.eval_seed,
+            cfg.env,
+            transforms=self.eval_transforms(),
+        )
+        row["eval_return"] = float(rets.mean())
+        row["eval_return_std"] = float(rets.std())
+        self.wall += time.perf_counter() - t0
+        if row["eval_return"] > self.best["eval_return"]:
+            self.best = {"eval_return": row["eval_return"], "iteration": self.it}
+            self.best["frames"] = self.frames
+            self._ship(rets)
+        if cfg.curve_episodes:
+            c0 = time.process_time()
+            rets = evaluate_policy(
+                algo.actor,
+                cfg.task,
+                cfg.curve_episodes,
+                cfg.eval_seed + 2,
+                cfg.env,
+                transforms=self.eval_transforms(),
+            )
+            row["curve_return"] = float(rets.mean())
+            row["curve_return_std"] = float(rets.std())
+            self.cpu0 -= time.process_time() - c0
 
     def _final_evaluation(self) -> dict:
         """Re-evaluate the shipped policy on held-out seeds (once) and return its final numbers."""
@@ -486,6 +515,9 @@ def plot_curve(curve_csv: Path, png: Path, title: str = "") -> None:
     ev = [(x, float(r["eval_return"])) for x, r in zip(frames, rows) if r.get("eval_return")]
     if ev:
         ax.plot(*zip(*ev), "o-", label="eval (deterministic)", ms=3)
+    curve = [(x, float(r["curve_return"])) for x, r in zip(frames, rows) if r.get("curve_return")]
+    if curve:
+        ax.plot(*zip(*curve), "-", label="curve evaluation (deterministic, larger)", lw=1.5)
     ax.set_xlabel("frames")
     ax.set_ylabel("mean episode return")
     ax.set_title(title)
