@@ -186,3 +186,29 @@ def test_curve_collapse_reads_a_rise_a_plateau_and_a_fall_on_either_sign(capsys)
         mod.collapse(frames, [*rise[:7], math.nan], random=0.0)
     mod.main([str(root / "artifacts/policies/qmix_rnn_mpe_simple_spread_v3_curve.csv")])
     assert "largest fall below the running best is 1.93" in capsys.readouterr().out
+
+
+def test_replay_curve_replays_a_resumed_run_and_finds_an_unlisted_resume(tmp_path, capsys):
+    """benchmarks/replay_curve.py on a tiny run resumed once: replayed with its resume iteration
+    it is the same run (with the curve evaluation added); without it the replay stops at the
+    first iteration after the resume."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("replay", root / "benchmarks/replay_curve.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    tiny = {**QMIX_TINY, "total_frames": 20}  # 2 iterations, then resumed to 4
+    train_qmix(tiny, tmp_path / "shipped", verbose=False)
+    train_qmix({**tiny, "total_frames": 40}, tmp_path / "shipped", resume=True, verbose=False)
+    config = tmp_path / "tiny.yaml"
+    config.write_text(yaml.safe_dump(tiny))
+    shipped = tmp_path / "shipped" / f"{tiny['name']}_curve.csv"
+    argv = ["--config", str(config), "--shipped", str(shipped), "--curve-episodes", "3"]
+    mod.main([*argv, "--resume-at", "2", "--out", str(tmp_path / "replay")])
+    assert "iterations 3..4: the same run as shipped" in capsys.readouterr().out
+    replay = _curve(tmp_path / "replay" / f"{tiny['name']}_curve.csv")
+    assert [r["curve_return"] != "" for r in replay] == [r["eval_return"] != "" for r in replay]
+    with pytest.raises(SystemExit, match="differs from the shipped run at iteration 3"):
+        mod.main([*argv, "--out", str(tmp_path / "unlisted")])
