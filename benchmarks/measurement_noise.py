@@ -21,7 +21,6 @@ Example (the defaults, smaller)::
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import time
 from pathlib import Path
@@ -29,6 +28,7 @@ from pathlib import Path
 from torchrl_delay.config import config_to_dict, load_config
 from torchrl_delay.experiments import ExperimentConfig, run_experiment
 from torchrl_delay.experiments.config import experiment_label
+from torchrl_delay.experiments.runner import paired_difference
 
 CONFIGS = [
     "configs/paper/vmas_balance.yaml",
@@ -48,9 +48,8 @@ FILTERS = {
 
 def paired(a: dict[int, float], b: dict[int, float]) -> str:
     """Mean ± two standard errors of the per-seed differences ``a - b``."""
-    diffs = [a[s] - b[s] for s in a]
-    se = statistics.stdev(diffs) / math.sqrt(len(diffs)) if len(diffs) > 1 else float("nan")
-    return f"{statistics.fmean(diffs):+.3f} ± {2 * se:.3f}"
+    mean, err = paired_difference(a, b)
+    return f"{mean:+.3f} ± {err:.3f}"
 
 
 def run(config_path: str, args, out_root: Path) -> list[str]:

@@ -63,7 +63,12 @@ if str(ROOT) not in sys.path:  # the example is imported as the package ``exampl
 
 from torchrl_delay.channel import DelayChannel  # noqa: E402
 from torchrl_delay.experiments import run_experiment  # noqa: E402
-from torchrl_delay.experiments.runner import gap_noise, recovery  # noqa: E402
+from torchrl_delay.experiments.runner import (  # noqa: E402
+    gap_noise,
+    paired_difference,
+    paired_verdict,
+    recovery,
+)
 from torchrl_delay.filtering import DampedKinematic, ZeroOrderHold  # noqa: E402
 from torchrl_delay.filtering.calibration import _prepared, _teacher_forced  # noqa: E402
 from torchrl_delay.filtering.selection import rollout_data  # noqa: E402
@@ -316,19 +321,6 @@ def _mean(values: dict[int, float]) -> float:
     return statistics.fmean(values.values())
 
 
-def _paired(a: dict[int, float], b: dict[int, float]) -> tuple[float, float]:
-    """Mean and two standard errors of the per-seed differences ``a - b``."""
-    diffs = [a[s] - b[s] for s in sorted(a)]
-    se = statistics.stdev(diffs) / math.sqrt(len(diffs)) if len(diffs) > 1 else math.nan
-    return statistics.fmean(diffs), 2 * se
-
-
-def _verdict(diff: float, err: float) -> str:
-    if math.isnan(err) or abs(diff) <= err:
-        return "tie"
-    return "worse" if diff < 0 else "better"
-
-
 def _feature_table(g: GroupLayout, by_feature: dict, components: list) -> list[str]:
     """Markdown: the per-feature open-loop errors of the candidates, the variance they are divided
     by and the world model's one-step validation nMSE, one column per communicated feature."""
@@ -397,9 +389,9 @@ def report(
         }
         rho = {k: recovery(_mean(v), _mean(stale), _mean(undelayed), noise) for k, v in per.items()}
         best_name = max(("kinematic", "gru_alone"), key=lambda k: _mean(per[k]))
-        d, e = _paired(per["gru_kalman"], per[best_name])
-        d_wm, e_wm = _paired(per["gru_kalman (wm)"], per[best_name])
-        d_bw, e_bw = _paired(per["gru_kalman"], per["gru_kalman (wm)"])
+        d, e = paired_difference(per["gru_kalman"], per[best_name])
+        d_wm, e_wm = paired_difference(per["gru_kalman (wm)"], per[best_name])
+        d_bw, e_bw = paired_difference(per["gru_kalman"], per["gru_kalman (wm)"])
         lines.append(
             f"| {setting} | {_mean(stale):.3f} | "
             + " | ".join(f"{_mean(v):.3f}" for v in per.values())
@@ -408,11 +400,11 @@ def report(
             + f" | {d:+.3f} ± {e:.3f} (vs {best_name}) | {d_wm:+.3f} ± {e_wm:.3f} | "
             f"{d_bw:+.3f} ± {e_bw:.3f} |"
         )
-        verdict = _verdict(d, e)
+        verdict = paired_verdict(d, e)
         findings.append(
             f"{task.name} {setting}: default gru_kalman vs {best_name} {d:+.3f} ± {e:.3f} "
             f"({verdict}); best_per_block vs world_model {d_bw:+.3f} ± {e_bw:.3f} "
-            f"({_verdict(d_bw, e_bw)})"
+            f"({paired_verdict(d_bw, e_bw)})"
         )
     same = all(default[k] == wm[k] for k in default if k[0] in ("undelayed", "stale", "kinematic"))
     lines += [

@@ -122,6 +122,8 @@ from torchrl_delay.world_model import load_world_model
 __all__ = [
     "gap_noise",
     "merge_runs",
+    "paired_difference",
+    "paired_verdict",
     "recovery",
     "recovery_interval",
     "resolve_policy",
@@ -906,6 +908,43 @@ def gap_noise(undelayed: Mapping, stale: Mapping) -> float:
         gaps = [undelayed[s] - stale[s] for s in seeds]
         return max(2.0 * statistics.stdev(gaps) / math.sqrt(len(gaps)), floor)
     return max(statistics.stdev(values) if len(values) > 1 else 0.0, floor)
+
+
+def paired_difference(a: Mapping, b: Mapping) -> tuple[float, float]:
+    """Mean and two standard errors of the per-seed differences ``a[s] - b[s]``.
+
+    ``a`` and ``b`` map seed → mean return of two methods run on the same seeds (the same episodes
+    and draws: the runner's seeds guarantee it), so the difference carries no episode-to-episode
+    spread. The error is ``nan`` with fewer than two common seeds; a seed missing from either side
+    is an error, not skipped.
+
+    Example:
+        >>> mean, err = paired_difference({0: 2.0, 1: 3.0, 2: 4.0}, {0: 1.0, 1: 2.5, 2: 3.0})
+        >>> round(mean, 3), round(err, 3)
+        (0.833, 0.333)
+    """
+    if set(a) != set(b):
+        raise ValueError(
+            f"paired_difference needs the same seeds on both sides, got {sorted(a)} and {sorted(b)}."
+        )
+    diffs = [a[s] - b[s] for s in sorted(a)]
+    if not diffs:
+        raise ValueError("paired_difference needs at least one seed.")
+    se = statistics.stdev(diffs) / math.sqrt(len(diffs)) if len(diffs) > 1 else math.nan
+    return statistics.fmean(diffs), 2.0 * se
+
+
+def paired_verdict(difference: float, error: float) -> str:
+    """``"better"``, ``"worse"`` or ``"tie"`` (inside its ± or without an error) for a paired
+    :func:`paired_difference` of a method against another.
+
+    Example:
+        >>> paired_verdict(-0.5, 0.2), paired_verdict(0.1, 0.2), paired_verdict(0.3, float("nan"))
+        ('worse', 'tie', 'tie')
+    """
+    if math.isnan(error) or abs(difference) <= error:
+        return "tie"
+    return "worse" if difference < 0 else "better"
 
 
 def recovery(r_method: float, r_stale: float, r_undelayed: float, noise: float = 0.0) -> float:
