@@ -14,23 +14,33 @@ or the code changed), and says where.
 A part already done in ``--out`` (its training state at or past the part's end) is skipped, so the
 replay itself can be split over several sittings at the listed iterations.
 
+``--write-shipped``: once the whole run is replayed and matches, the replay's curve-evaluation
+columns (``curve_return``, ``curve_return_std``) are written into the shipped curve, every other
+column and row left as shipped (its timings are the shipped run's), and the shipped plot is
+redrawn. The shipped policy is not touched: the replay selects the same weights.
+
 Run::
 
     python benchmarks/replay_curve.py --config configs/qmix_rnn_mpe_simple_spread_v3.yaml \\
         --shipped artifacts/policies/qmix_rnn_mpe_simple_spread_v3_curve.csv \\
-        --resume-at 2180 --curve-episodes 1000 --out outputs/curve_replay/spread
+        --resume-at 2180 --curve-episodes 1000 --out outputs/curve_replay/spread --write-shipped
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 from pathlib import Path
 
 import torch
 import yaml
 
 from torchrl_delay.cli.train_policy import train
+from torchrl_delay.policies import MAPPO, QMIX
+from torchrl_delay.policies.trainer import plot_curve
+
+CURVE_COLUMNS = ("curve_return", "curve_return_std")
 
 
 def _curve(path: Path) -> dict[int, dict]:
@@ -47,6 +57,31 @@ def first_difference(replay: dict[int, dict], shipped: dict[int, dict], upto: in
     return None
 
 
+def write_shipped(replay_csv: Path, shipped_csv: Path, title: str = "") -> None:
+    """Write the replay's :data:`CURVE_COLUMNS` into the shipped curve and redraw its plot.
+
+    Every other column keeps the shipped value; the rows must be the same iterations.
+    """
+    with open(replay_csv) as f:
+        replay = {r["iteration"]: r for r in csv.DictReader(f)}
+    with open(shipped_csv) as f:
+        reader = csv.DictReader(f)
+        fields, rows = list(reader.fieldnames or []), list(reader)
+    if [r["iteration"] for r in rows] != list(replay):
+        raise SystemExit(f"{replay_csv} and {shipped_csv} do not hold the same iterations.")
+    for row in rows:
+        for k in CURVE_COLUMNS:
+            row[k] = replay[row["iteration"]].get(k, "")
+    fields = sorted(
+        {*fields, *CURVE_COLUMNS}, key=lambda k: (k != "iteration", k)
+    )  # the trainer's column order
+    with open(shipped_csv, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows)
+    plot_curve(shipped_csv, shipped_csv.with_suffix(".png"), title)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--config", required=True, help="the shipped run's training config")
@@ -57,6 +92,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--curve-episodes", type=int, required=True)
     parser.add_argument("--out", required=True, help="the replay's output folder")
     parser.add_argument("--parts", type=int, default=None, help="run at most this many parts")
+    parser.add_argument(
+        "--write-shipped",
+        action="store_true",
+        help="when the whole run matches, write its curve columns into the shipped curve",
+    )
     args = parser.parse_args(argv)
     shipped = _curve(Path(args.shipped))
     last = max(shipped)
@@ -88,7 +128,16 @@ def main(argv: list[str] | None = None) -> None:
                 "the code changed."
             )
         print(f"iterations {done + 1}..{end}: the same run as shipped")
-    print(f"replayed to iteration {last}; the curve evaluation is in {out / (name + '_curve.csv')}")
+    replay_csv = out / f"{name}_curve.csv"
+    print(f"replayed to iteration {last}; the curve evaluation is in {replay_csv}")
+    if args.write_shipped:
+        diff = first_difference(_curve(replay_csv), shipped, last)
+        if diff is not None or max(_curve(replay_csv)) != last:
+            raise SystemExit(f"{replay_csv} is not the whole shipped run: nothing written.")
+        algorithm = json.loads(replay_csv.with_name(f"{name}.json").read_text())["algorithm"]
+        title = {a.title.lower(): a.title for a in (MAPPO, QMIX)}.get(algorithm, "")
+        write_shipped(replay_csv, Path(args.shipped), title)
+        print(f"wrote {', '.join(CURVE_COLUMNS)} into {args.shipped} and redrew its plot")
 
 
 if __name__ == "__main__":

@@ -212,3 +212,10 @@ def test_replay_curve_replays_a_resumed_run_and_finds_an_unlisted_resume(tmp_pat
     assert [r["curve_return"] != "" for r in replay] == [r["eval_return"] != "" for r in replay]
     with pytest.raises(SystemExit, match="differs from the shipped run at iteration 3"):
         mod.main([*argv, "--out", str(tmp_path / "unlisted")])
+    # --write-shipped: the curve columns go into the shipped curve, every other value as shipped
+    before = _curve(shipped)
+    mod.main([*argv, "--resume-at", "2", "--out", str(tmp_path / "replay"), "--write-shipped"])
+    after = _curve(shipped)
+    assert [r["curve_return"] for r in after] == [r["curve_return"] for r in replay]
+    assert [{k: v for k, v in r.items() if not k.startswith("curve_")} for r in after] == before
+    assert shipped.with_suffix(".png").stat().st_size > 0
