@@ -10,8 +10,11 @@
 # every shipped number use the task's own reward; its .json holds the final config):
 #   ... --resume total_frames=4000000
 #   ... --resume total_frames=5200000 train_env.healthy_reward=2.5
-#   ... --resume total_frames=8000000 train_env.healthy_reward=2.5 lr=1e-4 lr_anneal=false \
-#       terminal_bonus.value=-100 terminal_bonus.min_reward=-1e9    # a fall penalty
+#   ... --resume total_frames=8000000 train_env.healthy_reward=2.5 lr=4.6153846153844653e-07 \
+#       lr_anneal=false terminal_bonus.value=-100 terminal_bonus.min_reward=-1e9  # a fall penalty
+# The last part trained at the annealed rate the 5.2M-frame resume state carries (3e-4 x 8000 /
+# 5.2M), the rate above; its .json records lr=1e-4, the rate asked for, which that resume did not
+# apply.
 # the task the policy acts in, one of torchrl_delay.envs.TASKS
 task: mamujoco/Walker2d-2x3
 # the algorithm, 'mappo', 'qmix' or 'chase' (picks the trainer); null means the one of this config

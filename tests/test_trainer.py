@@ -12,7 +12,7 @@ from test_policies import TINY
 from test_qmix import TINY as QMIX_TESTS_TINY
 
 from torchrl_delay.cli import evaluate_policies, train_policy
-from torchrl_delay.policies import read_meta, train_mappo, train_qmix
+from torchrl_delay.policies import QMIX, Trainer, read_meta, train_mappo, train_qmix
 
 # the tiny configs of the MAPPO and QMIX tests, smaller still
 MAPPO_TINY = {
@@ -219,3 +219,26 @@ def test_replay_curve_replays_a_resumed_run_and_finds_an_unlisted_resume(tmp_pat
     assert [r["curve_return"] for r in after] == [r["curve_return"] for r in replay]
     assert [{k: v for k, v in r.items() if not k.startswith("curve_")} for r in after] == before
     assert shipped.with_suffix(".png").stat().st_size > 0
+
+
+def test_resume_applies_the_configs_learning_rate(tmp_path):
+    """A resumed run trains at the ``lr`` of its config, not at the rate stored with the optimiser
+    state (torch's ``load_state_dict`` restores it): the same resume at another ``lr`` learns
+    differently from the first update on, and at the stored rate exactly as before."""
+    tiny = {**QMIX_TINY, "total_frames": 20}
+    for name in ("same", "other"):
+        train_qmix(tiny, tmp_path / name, verbose=False)
+    stored = read_meta(tmp_path / "same" / f"{tiny['name']}.pt")["config"]["lr"]
+    rates = {}
+    for name, lr in (("same", stored), ("other", 0.05)):
+        algo = QMIX({**tiny, "total_frames": 40, "lr": lr})
+        trainer = Trainer(algo, tmp_path / name, resume=True, verbose=False)
+        trainer.run()
+        rates[name] = [g["lr"] for g in algo.optim.param_groups]
+    assert rates == {"same": [stored], "other": [0.05]}
+    same, other = (
+        _curve(tmp_path / "same" / f"{tiny['name']}_curve.csv"),
+        _curve(tmp_path / "other" / f"{tiny['name']}_curve.csv"),
+    )
+    assert [r["loss"] for r in same[:2]] == [r["loss"] for r in other[:2]]  # before the resume
+    assert same[3]["loss"] != other[3]["loss"]  # the second update after it

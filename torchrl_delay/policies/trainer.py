@@ -165,9 +165,20 @@ class Algorithm(abc.ABC):
         return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
-        """Restore :meth:`state_dict`'s output."""
+        """Restore :meth:`state_dict`'s output.
+
+        *Decision*: the config's learning rate (``lr``) replaces the one stored with the optimiser
+        state, because resuming is how a run continues with changed settings (``--resume lr=1e-4``)
+        and torch's ``Optimizer.load_state_dict`` would otherwise bring the old rate back silently.
+        Adam's moment estimates are kept. A rate annealed by the algorithm is set again at its next
+        update.
+        """
         self.loss.load_state_dict(state["loss"])
         self.optim.load_state_dict(state["optim"])
+        lr = getattr(self.config, "lr", None)
+        if lr is not None:
+            for group in self.optim.param_groups:
+                group["lr"] = lr
 
     def checkpoint_meta(self) -> dict:
         """Extra metadata of every shipped checkpoint and of the summary (e.g. update counts)."""
