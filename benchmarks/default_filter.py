@@ -11,7 +11,8 @@ question is what a user gets without setting anything; the paper tables keep the
 that they reproduce. The report gives the mean returns, the recovery ratio
 ρ = (R − R_stale) / (R_undelayed − R_stale) (``nan`` where the delay costs nothing measurable, the
 runner's rule), and two differences paired over the seeds (mean ± two standard errors of the
-per-seed differences; inside its ± is a tie): ``gru_kalman`` − ``gru_alone``, and ``gru_kalman``
+per-seed differences; inside its ±, or within 1 % of the undelayed return, is a tie:
+:func:`~torchrl_delay.experiments.runner.paired_verdict`): ``gru_kalman`` − ``gru_alone``, and ``gru_kalman``
 − the better of ``kinematic`` and ``gru_alone`` (by mean return at that delay), with the model
 that ``gru_kalman`` chose for each block at each delay (the runner's ``model_choice.json``).
 
@@ -118,6 +119,7 @@ def report(table: dict, facts: dict) -> tuple[list[str], list[str]]:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     findings = []
+    floor = 0.01 * abs(_mean(undelayed))  # the runner's floor under a delay's cost
     for setting in facts["settings"]:
         stale = table[("stale", setting)]
         noise = gap_noise(undelayed, stale)
@@ -135,8 +137,8 @@ def report(table: dict, facts: dict) -> tuple[list[str], list[str]]:
         )
         findings.append(
             f"{facts['label']} {setting}: GRU-K − GRU alone {d_alone:+.3f} ± {e_alone:.3f} "
-            f"({paired_verdict(d_alone, e_alone)}); GRU-K − {best} {d_best:+.3f} ± {e_best:.3f} "
-            f"({paired_verdict(d_best, e_best)})"
+            f"({paired_verdict(d_alone, e_alone, floor)}); GRU-K − {best} {d_best:+.3f} ± "
+            f"{e_best:.3f} ({paired_verdict(d_best, e_best, floor)})"
         )
     lines.append("")
     for group, rep in facts["choice"].items():
@@ -186,9 +188,10 @@ def main(argv: list[str] | None = None) -> list[str]:
         "",
         f"Methods {', '.join(METHODS)}; fixed delays {', '.join(map(str, args.delays))}; seeds "
         f"{args.seeds}; every filter option at its default (`filter: {{}}`). The differences are "
-        "paired over the seeds: mean ± two standard errors of the per-seed differences, a "
-        "difference inside its ± is a tie; 'best' is the better of `kinematic` and `gru_alone` "
-        "by mean return at that delay.",
+        "paired over the seeds: mean ± two standard errors of the per-seed differences; a "
+        "difference inside its ± or within 1 % of the task's undelayed return is a tie (the "
+        "runner's floor under a delay's cost); 'best' is the better of `kinematic` and "
+        "`gru_alone` by mean return at that delay.",
         "",
         "GRU-K loses to the GRU alone beyond the paired noise at: "
         + (", ".join(worse_alone) or "none")

@@ -63,6 +63,10 @@ def test_report_flags_a_paired_loss_and_names_the_better_baseline():
     assert "GRU-K − kinematic -1.000" in findings[1] and findings[1].endswith("(worse)")
     assert "GRU-K − GRU alone +1.000" in findings[1] and "(better);" in findings[1]
     assert "* a: world_model / kinematic" in lines
+    # below 1 % of the undelayed return (11.5) a clear difference is a tie
+    table[("gru_kalman", "fixed:2")] = _seeds(8.99, 9.99, 10.99, 11.99)
+    _, findings = bench.report(table, facts)
+    assert findings[0].endswith("(tie)") and "GRU-K − GRU alone -0.010 ± 0.000 (tie)" in findings[0]
     row = next(line for line in lines if line.startswith("| fixed:6 |"))
     # rho of GRU-K at d = 6: (8.5 - 2.5) / (11.5 - 2.5), then its paired gain over the GRU alone
     assert f"| {(8.5 - 2.5) / 9.0:.2f} | +1.000 ± " in row
@@ -74,5 +78,7 @@ def test_paired_difference_is_the_mean_and_two_standard_errors_of_per_seed_gaps(
     assert err == pytest.approx(2 * 1.0 / math.sqrt(3))
     assert math.isnan(paired_difference({0: 1.0}, {0: 0.5})[1])
     assert paired_verdict(-2.0, 1.0) == "worse" and paired_verdict(0.5, 1.0) == "tie"
+    # a systematic difference of a millionth is many standard errors wide and still a tie
+    assert paired_verdict(-1e-5, 1e-6) == "worse" and paired_verdict(-1e-5, 1e-6, 0.1) == "tie"
     with pytest.raises(ValueError, match="same seeds"):
         paired_difference({0: 1.0, 1: 2.0}, {0: 1.0})

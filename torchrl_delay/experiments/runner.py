@@ -934,15 +934,22 @@ def paired_difference(a: Mapping, b: Mapping) -> tuple[float, float]:
     return statistics.fmean(diffs), 2.0 * se
 
 
-def paired_verdict(difference: float, error: float) -> str:
-    """``"better"``, ``"worse"`` or ``"tie"`` (inside its ± or without an error) for a paired
-    :func:`paired_difference` of a method against another.
+def paired_verdict(difference: float, error: float, floor: float = 0.0) -> str:
+    """``"better"``, ``"worse"`` or ``"tie"`` for a paired :func:`paired_difference` of a method
+    against another: a tie inside its ``error``, without an error, or not above ``floor``.
+
+    ``floor`` is the smallest difference that means something on the task's scale. *Decision*: the
+    callers pass 1 % of the undelayed return's magnitude, the floor :func:`gap_noise` puts under a
+    delay's cost, because on identical episodes a difference of a millionth of the return can be
+    many standard errors wide and still mean nothing.
 
     Example:
         >>> paired_verdict(-0.5, 0.2), paired_verdict(0.1, 0.2), paired_verdict(0.3, float("nan"))
         ('worse', 'tie', 'tie')
+        >>> paired_verdict(-1e-5, 1e-6), paired_verdict(-1e-5, 1e-6, floor=0.4)
+        ('worse', 'tie')
     """
-    if math.isnan(error) or abs(difference) <= error:
+    if math.isnan(error) or abs(difference) <= max(error, floor):
         return "tie"
     return "worse" if difference < 0 else "better"
 
