@@ -21,9 +21,10 @@ Walker2d (1000-step episodes) and buzz_wire, which cost ten to twenty times the 
 episode; ``--episodes`` sets one count for every task. The runner's job store in ``--work-dir``
 keeps finished jobs, so an interrupted run resumes.
 
-Run from the repository root (about 35 minutes of wall time with two workers)::
+Run from the repository root (3351 s of wall time on one core; ``--workers 2`` spreads the jobs over
+two processes)::
 
-    python benchmarks/default_filter.py --workers 2 --out results/benchmarks/default_filter.md
+    python benchmarks/default_filter.py --out results/benchmarks/default_filter.md
 
 Example (one task, small)::
 
@@ -78,7 +79,7 @@ def evaluate(path: str, episodes: int | None, args) -> tuple[dict, dict]:
         "methods": METHODS,
         "settings": [f"fixed:{d}" for d in args.delays],
         "seeds": args.seeds,
-        "episodes": episodes or cfg["episodes"],
+        "episodes": cfg["episodes"] if episodes is None else episodes,
         "filter": {},
         "out_dir": str(out_dir),
         "progress": False,
