@@ -38,7 +38,8 @@ SHIPPED = sorted(
     if not p.stem.endswith("_train_state")
 )
 #: deterministic actions of every shipped policy on fixed random observations
-REFERENCE = json.loads((ROOT / "tests" / "data" / "shipped_policy_actions.json").read_text())
+RECORDED = ROOT / "tests" / "data" / "shipped_policy_actions.json"
+REFERENCE = json.loads(RECORDED.read_text())
 TASK = "vmas/balance"
 TINY = {"task": TASK, "env": {"max_steps": 10}, "actor": {"num_cells": [8]}}
 
@@ -84,10 +85,10 @@ def test_configs_are_validated():
     assert config.name == "mappo_vmas_balance" and config.actor.activation == "tanh"
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
-def test_shipped_checkpoint_loads_through_its_config_and_acts_as_recorded(path):
+def fixture_actions(path: Path) -> dict[str, list]:
+    """Deterministic actions of the shipped policy at ``path`` on fixed random observations
+    (4 per group, ``torch.randn`` from seed 0; a recurrent policy at its first step)."""
     meta = read_meta(path)
-    load_config(CONFIGS[meta["algorithm"]], meta["config"])  # the stored dict is a valid config
     policy = load_policy(path, task=meta["task"])
     generator = torch.Generator().manual_seed(0)
     obs = {
@@ -101,9 +102,22 @@ def test_shipped_checkpoint_loads_through_its_config_and_acts_as_recorded(path):
             td.set("is_init", torch.ones(4, 1, dtype=torch.bool))
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         out = policy(td)
+    return {g: out[g, "action"].tolist() for g in meta["dims"]}
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_checkpoint_loads_through_its_config_and_acts_as_recorded(path):
+    meta = read_meta(path)
+    load_config(CONFIGS[meta["algorithm"]], meta["config"])  # the stored dict is a valid config
+    if path.stem not in REFERENCE:
+        pytest.fail(
+            f"{path.stem} has no recorded actions in {RECORDED.name}: after checking the policy, "
+            f"record them with `python tests/test_policy_checkpoints.py {path.relative_to(ROOT)}`"
+        )
+    have = fixture_actions(path)
+    assert set(have) == set(REFERENCE[path.stem]), "groups"
     for group, want in REFERENCE[path.stem].items():
-        have = out[group, "action"]
-        torch.testing.assert_close(have, torch.tensor(want, dtype=have.dtype), atol=1e-6, rtol=0)
+        torch.testing.assert_close(torch.tensor(have[group]), torch.tensor(want), atol=1e-6, rtol=0)
 
 
 @pytest.fixture
@@ -170,3 +184,12 @@ def test_weights_of_another_network_name_the_file(tiny_policy, tmp_path):
     wide = {**TINY, "actor": {"num_cells": [16]}}
     torch.save(build_actor(wide, env).state_dict(), other.with_suffix(".pt"))
     _raises_naming(other.with_suffix(".pt"), "do not fit")
+
+
+if __name__ == "__main__":  # record the fixture actions of newly shipped policies
+    import sys
+
+    for arg in sys.argv[1:]:
+        REFERENCE[Path(arg).stem] = fixture_actions(Path(arg).resolve())
+        print("recorded", Path(arg).stem)
+    RECORDED.write_text(json.dumps(REFERENCE, sort_keys=True) + "\n")
