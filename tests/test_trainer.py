@@ -12,7 +12,15 @@ from test_policies import TINY
 from test_qmix import TINY as QMIX_TESTS_TINY
 
 from torchrl_delay.cli import evaluate_policies, train_policy
-from torchrl_delay.policies import QMIX, Trainer, read_meta, train_mappo, train_qmix
+from torchrl_delay.policies import (
+    QMIX,
+    Trainer,
+    evaluate_policy,
+    load_policy,
+    read_meta,
+    train_mappo,
+    train_qmix,
+)
 
 # the tiny configs of the MAPPO and QMIX tests, smaller still
 MAPPO_TINY = {
@@ -242,3 +250,64 @@ def test_resume_applies_the_configs_learning_rate(tmp_path):
     )
     assert [r["loss"] for r in same[:2]] == [r["loss"] for r in other[:2]]  # before the resume
     assert same[3]["loss"] != other[3]["loss"]  # the second update after it
+
+
+def test_the_averaged_policy_is_evaluated_and_shipped_and_training_is_unchanged(tmp_path):
+    """``averaged_policy_decay``: the online weights train exactly as without it; what is evaluated
+    and shipped is the exponential moving average of the online weights after each iteration
+    (checked against a plain per-iteration recursion), and a resumed run continues the average."""
+    tiny = {**QMIX_TINY, "total_frames": 60, "eval_every": 1, "eval_seed": 5}
+    decay = 0.6
+
+    def run(config, out, resume=None):
+        algo = QMIX(config)
+        snapshots = []
+        update = algo.update
+
+        def recorded(batch, frames):
+            stats = update(batch, frames)
+            snapshots.append({k: v.detach().clone() for k, v in algo.actor.state_dict().items()})
+            return stats
+
+        algo.update = recorded
+        trainer = Trainer(algo, tmp_path / out, resume=resume, verbose=False)
+        return trainer, trainer.run(), snapshots
+
+    _, _, online = run(tiny, "plain")
+    trainer, averaged, online_avg = run({**tiny, "averaged_policy_decay": decay}, "averaged")
+    assert len(online) == len(online_avg) == 6
+    for a, b in zip(online, online_avg):  # the averaging takes no part in training
+        assert all(torch.equal(a[k], b[k]) for k in a)
+
+    def moving_average(snapshots):
+        ema, out = None, []
+        for weights in snapshots:
+            if ema is None:
+                ema = dict(weights)
+            else:
+                ema = {k: decay * ema[k] + (1 - decay) * weights[k] for k in ema}
+            out.append(ema)
+        return out
+
+    reference = moving_average(online)
+    for k, v in trainer.averaged.module.state_dict().items():
+        torch.testing.assert_close(v, reference[-1][k])
+    assert any(not torch.equal(reference[-1][k], online[-1][k]) for k in online[-1])
+    shipped = load_policy(tmp_path / "averaged" / f"{tiny['name']}.pt").state_dict()
+    best = reference[averaged["best"]["iteration"] - 1]
+    for k, v in shipped.items():
+        torch.testing.assert_close(v, best[k])
+    rows = _curve(tmp_path / "averaged" / f"{tiny['name']}_curve.csv")
+    shipped_row = next(r for r in rows if int(r["iteration"]) == averaged["best"]["iteration"])
+    policy = load_policy(tmp_path / "averaged" / f"{tiny['name']}.pt")
+    rets = evaluate_policy(policy, tiny["task"], 2, tiny["eval_seed"], tiny["env"])
+    assert float(shipped_row["eval_return"]) == pytest.approx(float(rets.mean()), abs=1e-6)
+    # resumed half way (QMIX refills its replay first): the average goes on over both parts
+    _, _, first = run({**tiny, "total_frames": 30, "averaged_policy_decay": decay}, "resumed")
+    resumed, _, second = run({**tiny, "averaged_policy_decay": decay}, "resumed", resume=True)
+    assert len(first) == len(second) == 3
+    continued = moving_average(first + second)[-1]
+    for k, v in resumed.averaged.module.state_dict().items():
+        torch.testing.assert_close(v, continued[k])
+    with pytest.raises(ValueError, match=r"averaged_policy_decay must be in \[0, 1\)"):
+        QMIX({**tiny, "averaged_policy_decay": 1.0})

@@ -30,6 +30,10 @@ eval_episodes: 100
 # episodes of a larger deterministic evaluation for the curve alone at every model-selection
 # evaluation (seed eval_seed + 2; curve_return in the curve, not used for selection); 0: none
 curve_episodes: 0
+# decay per iteration of an exponential moving average of the actor's weights; > 0: every
+# evaluation, the model selection and the shipped policy use the averaged weights (collection and
+# learning the online ones); 0: the online weights
+averaged_policy_decay: 0.0
 # torch CPU threads of the training process
 num_threads: 1
 # train under delay (DR, + history/ages, + distillation; torchrl_delay.policies.delay_aware); null:

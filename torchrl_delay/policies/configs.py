@@ -236,6 +236,12 @@ class TrainConfig(PolicyConfig):
         "model-selection evaluation (seed eval_seed + 2; curve_return in the curve, not used for "
         "selection); 0: none",
     )
+    averaged_policy_decay: float = option(
+        0.0,
+        help="decay per iteration of an exponential moving average of the actor's weights; > 0: "
+        "every evaluation, the model selection and the shipped policy use the averaged weights "
+        "(collection and learning the online ones); 0: the online weights",
+    )
     num_threads: int = option(1, help="torch CPU threads of the training process")
     delay_training: DelayTrainingConfig | None = option(
         None,
@@ -247,6 +253,11 @@ class TrainConfig(PolicyConfig):
         super().__post_init__()
         require_range(self, ("num_envs", "eval_episodes"), 2)
         require_range(self, ("total_frames", "eval_every", "num_threads"), 1)
+        require(
+            0.0 <= self.averaged_policy_decay < 1.0,
+            "averaged_policy_decay must be in [0, 1) (0: no averaging; e.g. 0.99 averages over "
+            f"about 100 iterations), got {self.averaged_policy_decay!r}",
+        )
         require(
             self.curve_episodes == 0 or self.curve_episodes >= 2,
             f"curve_episodes must be 0 (no curve evaluation) or >= 2, got {self.curve_episodes!r}",

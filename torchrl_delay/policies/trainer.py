@@ -20,6 +20,16 @@ The :class:`Trainer` owns everything that is the same whatever is learnt:
   evaluations sits several standard errors above the plateau, so only a larger evaluation tells a
   falling policy from a noisy number; and selection stays as it was, so a run with the curve
   evaluation trains and ships exactly what the same run without it does;
+* optionally an **averaged policy** (``averaged_policy_decay`` > 0): an exponential moving average
+  of the actor's weights (torch's :class:`~torch.optim.swa_utils.AveragedModel`), updated after
+  every iteration, is what every evaluation measures, what model selection compares and what ships;
+  collection and learning use the online weights, so the training trajectory is the same as without
+  it. *Decision*: an option of the loop rather than of one algorithm, and an average in weight
+  space rather than a smoothed curve, because what varies between evaluations of a greedy
+  value-based policy is the policy itself (near-tied Q values flip their argmax from one gradient
+  step to the next), not the evaluation; the average is a policy that varies less, one that can be
+  shipped and measured like any other, and a smoothed curve would only describe policies that were
+  never shipped;
 * the **resume state** ``<name>_train_state.pt`` (the algorithm's state, RNG, counters, curve and
   best so far), written with each evaluation and at the end;
 * the training curve ``<name>_curve.csv`` and ``.png`` and torchrl
@@ -55,6 +65,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from torchrl.collectors import Collector
 from torchrl.envs import Compose, EnvBase, RewardSum
 from torchrl.record.loggers.csv import CSVLogger
@@ -202,7 +213,8 @@ class Trainer:
             ``<name>_train_state.pt`` go (``None``: :data:`DEFAULT_OUT`).
         resume: a training state written by an earlier run (``True``: the default path in
             ``out_dir``); training continues from its iteration (algorithm state, RNG, curve,
-            best so far) towards ``total_frames`` of the given config.
+            best so far, averaged policy) towards ``total_frames`` of the given config. A state
+            written without averaging starts the average at its weights.
         verbose: print one line per iteration.
 
     :meth:`run` sets ``torch.set_num_threads(config.num_threads)`` for the process and returns a
@@ -281,6 +293,8 @@ class Trainer:
         self.it, self.frames = state["iteration"], state["frames"]
         self.wall, self.cpu0 = state["wall_time_s"], state["cpu_time_s"]
         self.history, self.best = state["history"], state["best"]
+        if self.averaged is not None and state.get("averaged") is not None:
+            self.averaged.load_state_dict(state["averaged"])
         env.set_seed(self.config.seed + 7919 * self.it)  # fresh env randomness after the break
         self._log(f"resumed {path} at iteration {self.it}, {self.frames} frames")
 
@@ -296,6 +310,7 @@ class Trainer:
                 "cpu_time_s": self.cpu(),
                 "history": self.history,
                 "best": self.best,
+                "averaged": None if self.averaged is None else self.averaged.state_dict(),
             },
             self.state_path,
         )
@@ -307,7 +322,7 @@ class Trainer:
     def _ship(self, returns: torch.Tensor) -> None:
         cfg = self.config
         save_policy(
-            self.algorithm.actor,
+            self.policy,
             self.policy_path,
             {
                 "task": cfg.task,
@@ -338,6 +353,8 @@ class Trainer:
         cfg, algo = self.config, self.algorithm
         t0 = time.perf_counter()
         stats = algo.update(batch, self.frames)
+        if self.averaged is not None:
+            self.averaged.update_parameters(algo.actor)
         self.collector.update_policy_weights_()
         t_train = time.perf_counter() - t0
         self.it += 1
@@ -377,14 +394,19 @@ class Trainer:
         )
         return last
 
+    @property
+    def policy(self) -> torch.nn.Module:
+        """What is evaluated and shipped: the averaged actor, or the online one without averaging."""
+        return self.algorithm.actor if self.averaged is None else self.averaged.module
+
     def _evaluate(self, row: dict) -> None:
         """The model-selection evaluation into ``row`` (a new best is shipped), then the curve's
         own evaluation (``curve_episodes``), whose time is left out of the run's wall and CPU
         time so that runs with and without it cost the same."""
-        cfg, algo = self.config, self.algorithm
+        cfg = self.config
         t0 = time.perf_counter()
         rets = evaluate_policy(
-            algo.actor,
+            self.policy,
             cfg.task,
             cfg.eval_episodes,
             cfg.eval_seed,
@@ -401,7 +423,7 @@ class Trainer:
         if cfg.curve_episodes:
             c0 = time.process_time()
             rets = evaluate_policy(
-                algo.actor,
+                self.policy,
                 cfg.task,
                 cfg.curve_episodes,
                 cfg.eval_seed + 2,
@@ -450,6 +472,10 @@ class Trainer:
         algo.setup(env)
         if cfg.delay_training is not None and cfg.delay_training.has_inputs:
             add_policy_inputs(algo.actor, DelayInputs(cfg.delay_training, tuple(cfg.groups)))
+        decay = cfg.averaged_policy_decay
+        self.averaged = (
+            AveragedModel(algo.actor, multi_avg_fn=get_ema_multi_avg_fn(decay)) if decay else None
+        )
         self.dims = {g: group_dims(env, g) for g in cfg.groups}
         self.it, self.frames, self.wall, self.cpu0, self.history = 0, 0, 0.0, 0.0, []
         self.best: dict = {"eval_return": -math.inf, "iteration": None, "frames": None}
