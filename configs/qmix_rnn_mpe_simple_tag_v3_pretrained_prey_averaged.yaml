@@ -1,9 +1,10 @@
-# Recurrent QMIX on MPE simple_tag_v3 against EPyMARL's pretrained prey, the recipe of configs/qmix_rnn_mpe_simple_tag_v3_pretrained_prey.yaml (RDC's QMIX baseline)
-# with one change: every evaluation, the model selection and the shipped policy use an exponential
-# moving average of the agent's weights (averaged_policy_decay 0.99 per iteration, about the last
-# 100 iterations = 80k frames); collection and learning use the online weights as before. Each
-# selection evaluation also plays 4000 episodes of seed eval_seed + 2 for the curve alone
-# (curve_return). results/policies/qmix_diagnosis.md has the curve and the collapse rule.
+# Recurrent QMIX on MPE simple_tag_v3 against EPyMARL's pretrained prey, the recipe of
+# configs/qmix_rnn_mpe_simple_tag_v3_pretrained_prey.yaml (RDC's QMIX baseline) with one change:
+# every evaluation, the model selection and the shipped policy use an exponential moving average of
+# the agent's weights (averaged_policy_decay 0.99 per iteration, about the last 100 iterations = 80k
+# frames); collection and learning use the online weights as before. Each selection evaluation also
+# plays 4000 episodes of seed eval_seed + 2 for the curve alone (curve_return).
+# results/policies/qmix_diagnosis.md has the curve and the collapse rule.
 # Train: torchrl-delay-train-policy --config configs/qmix_rnn_mpe_simple_tag_v3_pretrained_prey_averaged.yaml
 # Resume: the same with --resume (and the same --out)
 # the task the policy acts in, one of torchrl_delay.envs.TASKS
