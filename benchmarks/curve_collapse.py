@@ -82,7 +82,12 @@ def main(argv: list[str] | None = None) -> None:
         meta = path.with_name(path.name.replace("_curve.csv", ".json"))
         if not meta.is_file():
             raise SystemExit(f"no {meta} to read random_return_mean from: pass --random.")
-        random = json.loads(meta.read_text())["random_return_mean"]
+        random = json.loads(meta.read_text()).get("random_return_mean")
+        if random is None:
+            raise SystemExit(
+                f"{meta} has no random_return_mean yet (it is written by the run's final "
+                f"held-out evaluation): pass --random."
+            )
     frames = [float(r["frames"]) for r in rows]
     result = collapse(frames, [float(r[args.column]) for r in rows], random, args.final)
     verdict = "collapses" if result["collapsed"] else "does not collapse"
