@@ -13,6 +13,10 @@ hyperparameters) with a ``delay_training`` block (:mod:`torchrl_delay.policies.d
   (``*_rdc3_9``: RDC's draws on ``[3, 9]``, ``draws: rdc``) and on ``U[0, 12]``, each distilled from
   the delay-free policy itself (RDC's teacher), the best variant also at twice the budget.
 
+*Decision*: a retraining run has no curve evaluation (``curve_episodes=0``) even where its base
+has one, because the large curve evaluation serves the delay-free policy's collapse criterion and
+the retrained policies are compared by the evaluation tables of ``benchmarks/retrained.py``.
+
 *Decision on the budget*: ``total_frames`` is the frame count of the delay-free policy's own
 training run (the last row of its shipped curve), so both sides of the comparison had the same
 experience; the ``_2x`` configs double it (a run of its own, with its own model selection).
@@ -105,6 +109,22 @@ BASES = {
         RDC_RANGES,
         frozenset({("dr_h_kd", "_rdc3_9")}),
     ),
+    # the same recipe with the averaged policy (averaged_policy_decay), distilled from the averaged
+    # delay-free policy: the retrained side of the comparison uses the delay-free side's recipe
+    "qmix_rnn_mpe_simple_spread_v3_averaged": Base(
+        "configs/qmix_rnn_mpe_simple_spread_v3_averaged.yaml",
+        QMIXConfig,
+        "artifacts/policies/qmix_rnn_mpe_simple_spread_v3_averaged.pt",
+        RDC_RANGES,
+        frozenset({("dr_h_kd", "_rdc3_9")}),
+    ),
+    "qmix_rnn_mpe_simple_tag_v3_pretrained_prey_averaged": Base(
+        "configs/qmix_rnn_mpe_simple_tag_v3_pretrained_prey_averaged.yaml",
+        QMIXConfig,
+        "artifacts/policies/qmix_rnn_mpe_simple_tag_v3_pretrained_prey_averaged.pt",
+        RDC_RANGES,
+        frozenset({("dr_h_kd", "_rdc3_9")}),
+    ),
 }
 
 
@@ -146,6 +166,7 @@ def configs() -> dict[str, tuple[str, object]]:
                             f"name={name}{budget}",
                             f"total_frames={frames * mult}",
                             f"delay_training={delay_training}",
+                            "curve_episodes=0",
                         ],
                     )
                     stem = f"{name}{budget}"
