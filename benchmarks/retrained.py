@@ -10,8 +10,11 @@ policy). *Decision*: the filter goes in front of the DR variants only, because t
 view that the filter replaces; the H variants read a window of delayed views and the block ages,
 which an estimate of the present would contradict.
 
-* ``mpe_simple_spread_v3_qmix_rnn``, ``mpe_simple_tag_v3_pretrained_prey_qmix_rnn``: the recurrent
-  QMIX policies of RDC's recipe, 8 seeds x 160 episodes (RDC's test size); variants trained on
+* ``mpe_simple_spread_v3_qmix_rnn_averaged``, ``mpe_simple_tag_v3_pretrained_prey_qmix_rnn_averaged``
+  (the averaged policies of RDC's recipe, ``averaged_policy_decay``; their retrained variants are
+  distilled from them and shipped as averaged policies too) and ``mpe_simple_spread_v3_qmix_rnn``,
+  ``mpe_simple_tag_v3_pretrained_prey_qmix_rnn`` (the online weights of the same recipe): the
+  recurrent QMIX policies, 8 seeds x 160 episodes (RDC's test size); variants trained on
   RDC's training distribution (``_rdc3_9``: RDC's draws on [3, 9]) and on U[0, 12], DR + H + KD on
   ``rdc3_9`` also at twice the budget; settings fixed 0, 2, ..., 12 and RDC's ``rdc:3:9`` and
   ``rdc:6:12``.
@@ -107,6 +110,24 @@ RDC_TRAININGS = (
 RDC_HEADLINE = ("fixed:6", "fixed:12", "rdc:3:9", "rdc:6:12")
 
 STUDIES = {
+    "mpe_simple_spread_v3_qmix_rnn_averaged": Study(
+        "mpe/simple_spread_v3 (averaged policy)",
+        "qmix_rnn_mpe_simple_spread_v3_averaged",
+        "qmix_rnn_mpe_simple_spread_v3_averaged",
+        "configs/paper/mpe_simple_spread_v3_qmix_rnn_averaged.yaml",
+        RDC_TRAININGS,
+        RDC_SETTINGS,
+        RDC_HEADLINE,
+    ),
+    "mpe_simple_tag_v3_pretrained_prey_qmix_rnn_averaged": Study(
+        "mpe/simple_tag_v3 (pretrained prey, averaged policy)",
+        "qmix_rnn_mpe_simple_tag_v3_pretrained_prey_averaged",
+        "qmix_rnn_mpe_simple_tag_v3_pretrained_prey_averaged",
+        "configs/paper/mpe_simple_tag_v3_pretrained_prey_qmix_rnn_averaged.yaml",
+        RDC_TRAININGS,
+        RDC_SETTINGS,
+        RDC_HEADLINE,
+    ),
     "mpe_simple_spread_v3_qmix_rnn": Study(
         "mpe/simple_spread_v3",
         "qmix_rnn_mpe_simple_spread_v3",
