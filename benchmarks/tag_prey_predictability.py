@@ -1,0 +1,242 @@
+"""How predictable is the pretrained Tag prey's motion, and how much of it do the world models learn?
+
+The receiver of a Tag predator team knows, undelayed, everything the pretrained prey reads: the prey's
+velocity and position, the obstacles and the three predators (its own position and the other two's).
+The prey acts greedily on that observation (:class:`~torchrl_delay.envs.prey.PretrainedPrey`) and
+the MPE integrator moves it, ``v' = clip((1 - damping) v + accel dt u)``, unless it touches a predator
+or an obstacle (a stiff contact force). So the one-step increment of the prey's velocity, the block
+whose prediction error is the largest of Tag's joint world models, is a function of the receiver's
+state. This script measures how much of it each predictor explains on held-out delay-free data of a
+world-model config (its env and data-collecting policy, ``--seed`` disjoint from training):
+
+* ``damping only``: ``(1 - damping) v`` (the part of the increment that needs no policy);
+* ``prey policy + integrator``: the prey's own greedy action on the observation rebuilt from the
+  joint stream, then the integrator without contact forces (exact where nothing touches the prey);
+* each world model (``--models``): its teacher-forced one-step prediction.
+
+Rows: the normalised MSE of the velocity increment (its MSE over the increment's variance on all
+steps, so ``1`` is no better than its mean and the columns add up by their step counts), on all steps, on the steps where the prey touches nothing (``free``) and on
+those in contact (within ``--contact-slack`` of a predator's or an obstacle's surface); and the share
+of the squared error each part carries. Physical constants come from the mpe2 scenario's world::
+
+    python benchmarks/tag_prey_predictability.py \
+        --config configs/world_model/mpe_simple_tag_v3_pretrained_prey_qmix_rnn_averaged_joint.yaml \
+        --models artifacts/world_models/mpe_simple_tag_v3_pretrained_prey_qmix_rnn_averaged_joint.pt \
+        --out results/world_models/tag_prey_predictability.md
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from torchrl_delay.cli.train_world_model import (
+    WorldModelJobConfig,
+    _with_policy_inputs,
+    collecting_policy,
+    resolve_job,
+)
+from torchrl_delay.config import load_config
+from torchrl_delay.envs.factory import _mpe_module
+from torchrl_delay.envs.prey import PretrainedPrey
+from torchrl_delay.world_model import collect_streams, load_world_model
+
+#: the joint stream of a Tag predator, in the layout's block order (absolute frame):
+#: obstacle_0, obstacle_1, adversary_0, adversary_1 (the two other predators), prey_pos, prey_vel
+OBSTACLES, OTHERS, PREY_POS, PREY_VEL = slice(0, 4), slice(4, 8), slice(8, 10), slice(10, 12)
+OWN_POS = slice(2, 4)  # of the receiver context: own velocity and position at t, then at t + 1
+
+
+@dataclass(frozen=True)
+class Physics:
+    """The constants of mpe2's ``simple_tag`` world that move the prey."""
+
+    dt: float
+    damping: float
+    accel: float
+    max_speed: float
+    mass: float
+    prey_size: float
+    predator_size: float
+    obstacle_size: float
+
+    @classmethod
+    def of_scenario(cls) -> Physics:
+        env = _mpe_module("simple_tag").raw_env()
+        env.reset(seed=0)
+        world = env.unwrapped.world
+        prey = next(a for a in world.agents if not a.adversary)
+        predator = next(a for a in world.agents if a.adversary)
+        return cls(
+            world.dt,
+            world.damping,
+            prey.accel,
+            prey.max_speed,
+            prey.mass,
+            prey.size,
+            predator.size,
+            world.landmarks[0].size,
+        )
+
+
+def prey_observation(
+    x: torch.Tensor, context: torch.Tensor, receiver: torch.Tensor
+) -> torch.Tensor:
+    """The prey's 14 observation features ``[vel, pos, obstacles - pos, predators - pos]`` (predators
+    in world order) rebuilt from a predator's joint stream ``x [N, 12]`` and context."""
+    pos, vel = x[:, PREY_POS], x[:, PREY_VEL]
+    predators = torch.zeros(len(x), 3, 2)
+    for r in range(3):
+        rows = receiver == r
+        others = [j for j in range(3) if j != r]
+        predators[rows, r] = context[rows, OWN_POS]
+        predators[rows, others[0]] = x[rows, OTHERS][:, :2]
+        predators[rows, others[1]] = x[rows, OTHERS][:, 2:]
+    obstacles = x[:, OBSTACLES].reshape(-1, 2, 2) - pos[:, None]
+    return torch.cat(
+        [vel, pos, obstacles.reshape(-1, 4), (predators - pos[:, None]).reshape(-1, 6)], -1
+    )
+
+
+def integrate(vel: torch.Tensor, action: torch.Tensor, phys: Physics) -> torch.Tensor:
+    """The prey's next velocity under ``action`` (0 no-op, 1 left, 2 right, 3 down, 4 up: mpe2's
+    discrete moves), contact forces left out."""
+    u = torch.zeros_like(vel)
+    u[action == 1, 0], u[action == 2, 0] = -1.0, 1.0
+    u[action == 3, 1], u[action == 4, 1] = -1.0, 1.0
+    v = (1 - phys.damping) * vel + u * phys.accel / phys.mass * phys.dt
+    speed = v.norm(dim=-1, keepdim=True)
+    return torch.where(speed > phys.max_speed, v / speed.clamp_min(1e-12) * phys.max_speed, v)
+
+
+def in_contact(observation: torch.Tensor, phys: Physics, slack: float) -> torch.Tensor:
+    """Steps where the prey is within ``slack`` of a predator's or an obstacle's surface."""
+    predators = observation[:, 8:14].reshape(-1, 3, 2).norm(dim=-1).min(-1).values
+    obstacles = observation[:, 4:8].reshape(-1, 2, 2).norm(dim=-1).min(-1).values
+    near_predator = predators < phys.prey_size + phys.predator_size + slack
+    return near_predator | (obstacles < phys.prey_size + phys.obstacle_size + slack)
+
+
+def one_step(model, data) -> torch.Tensor:
+    """The model's teacher-forced one-step predictions of ``next x`` ``[N, 12]`` over the stored
+    episodes (as :func:`~torchrl_delay.world_model.evaluate_world_model` runs them)."""
+    x, block = data["stream", "x"], data["stream", "block"].long()
+    init = data["stream", "is_init"].reshape(-1).bool().clone()
+    init[1:] |= block[1:] != block[:-1]
+    ctx = data["stream", "context"] if model.context_dim else None
+    with torch.no_grad():
+        return model.forward_sequence(
+            x[None], block[None], init[None], None if ctx is None else ctx[None]
+        )[0]
+
+
+def measure(
+    cfg: WorldModelJobConfig,
+    models: list[str] = (),
+    frames: int = 20_000,
+    seed: int = 1000,
+    slack: float = 0.01,
+) -> tuple[dict[str, dict[str, float]], dict[str, float]]:
+    """``({predictor: {"all", "free", "contact", "contact_share", "exact_free"}}, {"transitions",
+    "contact_fraction"})`` on fresh delay-free data of ``cfg`` (see the module docstring)."""
+    if cfg.task != "mpe/simple_tag_v3" or not cfg.train.joint or not cfg.train.context:
+        raise ValueError(
+            "the config must be a joint world-model config of mpe/simple_tag_v3 with a receiver "
+            "context (train.joint: true, train.context: true): the prey's observation is rebuilt "
+            "from a predator's joint stream and own position."
+        )
+    job = resolve_job(cfg)
+    group = job.layout["adversary"]
+    policy = collecting_policy(cfg, job, group)
+    buffer = collect_streams(
+        _with_policy_inputs(job.factory, policy, job.layout),
+        policy=policy,
+        num_envs=cfg.data.num_envs,
+        frames=frames,
+        seed=seed,
+        max_steps=cfg.data.max_steps,
+        layout=job.layout,
+        group="adversary",
+        context=True,
+        joint=True,
+    )
+    data = buffer[:]
+    phys = Physics.of_scenario()
+    keep = ~data["next", "done"].reshape(-1)  # the last step of an episode has no successor
+    x, x_next = data["stream", "x"], data["next", "stream", "x"]
+    obs = prey_observation(x, data["stream", "context"], data["stream", "receiver"])
+    action = torch.as_tensor(PretrainedPrey().act(obs.numpy()))
+    vel, target = x[:, PREY_VEL], x_next[:, PREY_VEL]
+    contact = in_contact(obs, phys, slack)
+    predictions = {
+        "damping only": (1 - phys.damping) * vel,
+        "prey policy + integrator (no contact forces)": integrate(vel, action, phys),
+    }
+    for path in models:
+        model = load_world_model(path, job.layout)
+        if not model.joint:
+            raise ValueError(f"{path} is not a joint world model (train.joint: true)")
+        predictions[Path(path).name] = one_step(model, data)[:, PREY_VEL]
+    variance = (target - vel)[keep].var(0).sum()
+    free, touching = keep & ~contact, keep & contact
+    rows = {}
+    for name, pred in predictions.items():
+        err = pred - target
+        sq = err.pow(2).sum(-1)
+        rows[name] = {
+            "all": float(sq[keep].mean() / variance),
+            "free": float(sq[free].mean() / variance),
+            "contact": float(sq[touching].mean() / variance),
+            "contact_share": float(sq[touching].sum() / sq[keep].sum().clamp_min(1e-30)),
+            "exact_free": float((err[free].norm(dim=-1) < 1e-3).float().mean()),
+        }
+    meta = {"transitions": int(keep.sum()), "contact_fraction": float(touching.sum() / keep.sum())}
+    return rows, meta
+
+
+def main(argv: list[str] | None = None) -> str:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", required=True, help="a Tag joint world-model config (YAML)")
+    parser.add_argument("--models", nargs="*", default=[], help="joint world-model checkpoints")
+    parser.add_argument("--frames", type=int, default=20_000, help="held-out env steps")
+    parser.add_argument("--seed", type=int, default=1000, help="seed of the held-out data")
+    parser.add_argument("--contact-slack", type=float, default=0.01, help="contact distance slack")
+    parser.add_argument("--out", default=None, help="write the table to this markdown file")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    cfg = load_config(WorldModelJobConfig, args.config)
+    try:
+        rows, meta = measure(cfg, args.models, args.frames, args.seed, args.contact_slack)
+    except ValueError as err:
+        parser.error(f"{args.config}: {err}")
+    lines = [
+        f"One-step prediction of the pretrained prey's velocity increment, {cfg.task} against "
+        f"the prey of `{cfg.env}`: held-out delay-free data of `{args.config}` (its collecting "
+        f"policy), seed {args.seed}, {args.frames} env steps, every predator's stream "
+        f"({meta['transitions']} transitions; {meta['contact_fraction']:.1%} with the prey within "
+        f"{args.contact_slack} of a predator or an obstacle). Normalised MSE: the MSE over the "
+        "increment's variance on all steps (1: no better than its mean); `contact share`: the "
+        "part of the squared error on the contact steps; `exact, free`: the share of the free "
+        "steps predicted within 1e-3 (`python benchmarks/tag_prey_predictability.py`).",
+        "",
+        "| predictor | nMSE, all steps | nMSE, free | nMSE, contact | contact share | exact, free |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in rows.items():
+        lines.append(
+            f"| {name} | {r['all']:.3f} | {r['free']:.3f} | {r['contact']:.3f} | "
+            f"{r['contact_share']:.2f} | {r['exact_free']:.3f} |"
+        )
+    text = "\n".join(lines)
+    print(text)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text + "\n")
+    return text
+
+
+if __name__ == "__main__":
+    main()
