@@ -213,6 +213,9 @@ def run(study: str, name: str, workers: int | None, seeds: list[int] | None, epi
             f"skip {name}: no checkpoint {row.checkpoint} (train it: configs/retrained/{name}.yaml)"
         )
         return
+    if _training(row.checkpoint):
+        print(f"skip {name}: its training run is unfinished (resume it, then evaluate)")
+        return
     overrides = [
         f"policy={row.checkpoint}",
         f"methods={json.dumps(list(row.methods))}",
@@ -262,6 +265,12 @@ def _cost(name: str, policy: str) -> tuple[float, str]:
     with open(curve) as f:
         last = list(csv.DictReader(f))[-1]
     return float(last["cpu_time_s"]) / 60, last["frames"]
+
+
+def _training(policy: str) -> bool:
+    """Whether the training run of ``policy`` is unfinished (its resume state is beside it)."""
+    path = ROOT / policy
+    return path.with_name(f"{path.stem}_train_state.pt").exists()
 
 
 def _world_model_cost(study: str) -> float:
@@ -352,6 +361,9 @@ def study_table(study: str) -> str:
     lines.append(f"| world model (collect + train), plug-in | {_world_model_cost(study):.1f} | |")
     for name, row in rows.items():
         if name == st.base or not (ROOT / row.checkpoint).exists():
+            continue
+        if _training(row.checkpoint):
+            lines.append(f"| retrain {name.removeprefix(st.stem + '_')} | still training | |")
             continue
         minutes, frames = _cost(name, row.checkpoint)
         lines.append(f"| retrain {name.removeprefix(st.stem + '_')} | {minutes:.1f} | {frames} |")

@@ -339,6 +339,23 @@ def test_every_retraining_config_is_a_row_of_one_study():
     assert configs == set(rows), (sorted(configs - set(rows)), sorted(set(rows) - configs))
 
 
+def test_an_unfinished_retraining_run_is_recognised_by_its_resume_state(tmp_path):
+    """A retrained checkpoint with its resume state beside it is a run in progress, which the
+    side-by-side evaluation skips and the summary's cost table marks instead of a partial CPU
+    time; without the state it is a finished run."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import retrained
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    policy = tmp_path / "p.pt"
+    policy.write_bytes(b"")
+    (tmp_path / "p_train_state.pt").write_bytes(b"")
+    assert retrained._training(str(policy))
+    (tmp_path / "p_train_state.pt").unlink()
+    assert not retrained._training(str(policy))
+
+
 def test_recurrent_qmix_acts_as_it_learns(tmp_path):
     """The recurrent agent's state travels through the env (primer, is_init) and the Q values of
     a rollout in step mode equal the loss's unroll of the same episodes; the runner evaluates it."""
