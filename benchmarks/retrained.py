@@ -55,6 +55,7 @@ import torch
 from torchrl_delay.config import load_config
 from torchrl_delay.experiments import ExperimentConfig, run_experiment
 from torchrl_delay.experiments.runner import gap_noise, recovery
+from torchrl_delay.policies.evaluation import FINAL_EVAL_KIND
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path("results/retrained")
@@ -268,9 +269,11 @@ def _cost(name: str, policy: str) -> tuple[float, str]:
 
 
 def _training(policy: str) -> bool:
-    """Whether the training run of ``policy`` is unfinished (its resume state is beside it)."""
-    path = ROOT / policy
-    return path.with_name(f"{path.stem}_train_state.pt").exists()
+    """Whether the training run of ``policy`` is unfinished: its metadata holds a model-selection
+    evaluation, not the final held-out one the trainer writes at the end (the resume state is
+    written at the end too, so it does not tell)."""
+    meta = (ROOT / policy).with_suffix(".json")
+    return not meta.exists() or json.loads(meta.read_text()).get("eval_kind") != FINAL_EVAL_KIND
 
 
 def _world_model_cost(study: str) -> float:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -339,10 +340,13 @@ def test_every_retraining_config_is_a_row_of_one_study():
     assert configs == set(rows), (sorted(configs - set(rows)), sorted(set(rows) - configs))
 
 
-def test_an_unfinished_retraining_run_is_recognised_by_its_resume_state(tmp_path):
-    """A retrained checkpoint with its resume state beside it is a run in progress, which the
-    side-by-side evaluation skips and the summary's cost table marks instead of a partial CPU
-    time; without the state it is a finished run."""
+def test_an_unfinished_retraining_run_is_recognised_by_its_metadata(tmp_path):
+    """A retrained checkpoint whose metadata holds only a model-selection evaluation is a run in
+    progress, which the side-by-side evaluation skips and the summary's cost table marks instead
+    of a partial CPU time; with the final held-out evaluation it is a finished run, whether or
+    not its resume state is beside it."""
+    from torchrl_delay.policies.evaluation import FINAL_EVAL_KIND
+
     sys.path.insert(0, str(ROOT / "benchmarks"))
     try:
         import retrained
@@ -351,8 +355,9 @@ def test_an_unfinished_retraining_run_is_recognised_by_its_resume_state(tmp_path
     policy = tmp_path / "p.pt"
     policy.write_bytes(b"")
     (tmp_path / "p_train_state.pt").write_bytes(b"")
+    (tmp_path / "p.json").write_text(json.dumps({"eval_kind": "model selection"}))
     assert retrained._training(str(policy))
-    (tmp_path / "p_train_state.pt").unlink()
+    (tmp_path / "p.json").write_text(json.dumps({"eval_kind": FINAL_EVAL_KIND}))
     assert not retrained._training(str(policy))
 
 
