@@ -28,6 +28,7 @@ from torchrl_delay.cli.train_world_model import (
 )
 from torchrl_delay.config import load_config
 from torchrl_delay.filtering.models import known_inputs_of
+from torchrl_delay.policies import with_policy_inputs
 from torchrl_delay.world_model import collect_streams, load_world_model, open_loop_by_block
 
 
@@ -62,7 +63,7 @@ def main(argv: list[str] | None = None) -> str:
         variant = (model.joint, "local" in parts, "action" in parts)
         if variant not in data:
             buffer = collect_streams(
-                job.factory,
+                with_policy_inputs(job.factory, policy, job.layout),
                 policy=policy,
                 num_envs=cfg.data.num_envs,
                 frames=args.frames,

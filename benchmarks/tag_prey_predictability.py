@@ -42,13 +42,13 @@ import torch
 
 from torchrl_delay.cli.train_world_model import (
     WorldModelJobConfig,
-    _with_policy_inputs,
     collecting_policy,
     resolve_job,
 )
 from torchrl_delay.config import load_config
 from torchrl_delay.envs.factory import _mpe_module
 from torchrl_delay.envs.prey import PretrainedPrey
+from torchrl_delay.policies import with_policy_inputs
 from torchrl_delay.world_model import collect_streams, load_world_model
 
 #: the joint stream of a Tag predator, in the layout's block order (absolute frame):
@@ -244,7 +244,7 @@ def measure(
     group = job.layout["adversary"]
     policy = collecting_policy(cfg, job, group)
     buffer = collect_streams(
-        _with_policy_inputs(job.factory, policy, job.layout),
+        with_policy_inputs(job.factory, policy, job.layout),
         policy=policy,
         num_envs=cfg.data.num_envs,
         frames=frames,

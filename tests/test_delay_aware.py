@@ -414,7 +414,7 @@ def test_recurrent_qmix_acts_as_it_learns(tmp_path):
     )
     assert len(out) == 3
     # world-model data collected with it: the CLI's factory adds the policy's inputs
-    from torchrl_delay.cli.train_world_model import _with_policy_inputs
+    from torchrl_delay.policies import with_policy_inputs
     from torchrl_delay.world_model import collect_streams
 
     layout = get_layout("mpe/simple_tag_v3")
@@ -423,7 +423,7 @@ def test_recurrent_qmix_acts_as_it_learns(tmp_path):
         return make_env("mpe/simple_tag_v3", num_envs=num_envs, seed=seed, max_steps=max_steps)
 
     buffer = collect_streams(
-        _with_policy_inputs(factory, policy, layout),
+        with_policy_inputs(factory, policy, layout),
         policy=policy,
         num_envs=2,
         frames=50,
@@ -433,7 +433,8 @@ def test_recurrent_qmix_acts_as_it_learns(tmp_path):
         group="adversary",
     )
     assert len(buffer) > 0
-    with pytest.raises(KeyError, match="is_init"):  # without them the policy cannot act
+    # without them the policy cannot act: refused before collecting, with the fix named
+    with pytest.raises(ValueError, match=r"is_init.*with_policy_inputs"):
         collect_streams(
             factory,
             policy=policy,

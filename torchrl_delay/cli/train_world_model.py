@@ -186,27 +186,6 @@ def collecting_policy(
         env.close(raise_if_closed=False)
 
 
-def _with_policy_inputs(factory: Callable[..., EnvBase], policy, layout) -> Callable[..., EnvBase]:
-    """``factory`` with the input transforms ``policy`` reads through (a recurrent state, a
-    history), behind a delay-free channel: the env collect_streams sees; ``factory`` itself for a
-    policy that reads the plain observation."""
-    from torchrl.envs import Compose
-
-    from torchrl_delay.channel import DelayChannel
-    from torchrl_delay.policies import policy_input_transforms
-    from torchrl_delay.seeding import SeededTransformedEnv
-
-    if not policy_input_transforms(policy, layout):
-        return factory
-
-    def make(**kwargs) -> EnvBase:
-        transforms = [DelayChannel(layout, emit_packets=False)]
-        transforms += policy_input_transforms(policy, layout)
-        return SeededTransformedEnv(factory(**kwargs), Compose(*transforms))
-
-    return make
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command's parser: ``[--config FILE] [KEY=VALUE ...]`` over :class:`WorldModelJobConfig`."""
     parser = argparse.ArgumentParser(
@@ -244,13 +223,14 @@ def train_group(
     cfg: WorldModelJobConfig, job: Job, group: str | None, out: Path, name: str
 ) -> Path:
     """Collect the streams of ``group``, train its model, write ``<name>.pt|_curves.json|.png``."""
+    from torchrl_delay.policies import with_policy_inputs
     from torchrl_delay.world_model import collect_streams, save_world_model, train_world_model
 
     layout = job.layout
     t0 = time.perf_counter()
     policy = collecting_policy(cfg, job, layout[group])
     buffer = collect_streams(
-        _with_policy_inputs(job.factory, policy, layout),
+        with_policy_inputs(job.factory, policy, layout),
         policy=policy,
         num_envs=cfg.data.num_envs,
         frames=cfg.data.frames,

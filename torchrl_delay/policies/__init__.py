@@ -31,7 +31,7 @@ if TYPE_CHECKING:
         VmasHeuristicPolicy,
         ZeroAction,
     )
-    from torchrl_delay.policies.inputs import policy_input_transforms
+    from torchrl_delay.policies.inputs import policy_input_transforms, with_policy_inputs
     from torchrl_delay.policies.mappo import (
         MAPPO,
         MAPPOConfig,
@@ -70,6 +70,7 @@ __all__ = [
     "save_policy",
     "train_mappo",
     "train_qmix",
+    "with_policy_inputs",
 ]
 
 #: public name -> (module, attribute), imported on first use (see the package root)
@@ -88,6 +89,7 @@ _LAZY = {
     "VmasHeuristicPolicy": ("torchrl_delay.policies.heuristic", "VmasHeuristicPolicy"),
     "ZeroAction": ("torchrl_delay.policies.heuristic", "ZeroAction"),
     "policy_input_transforms": ("torchrl_delay.policies.inputs", "policy_input_transforms"),
+    "with_policy_inputs": ("torchrl_delay.policies.inputs", "with_policy_inputs"),
     "MAPPO": ("torchrl_delay.policies.mappo", "MAPPO"),
     "MAPPOConfig": ("torchrl_delay.policies.mappo", "MAPPOConfig"),
     "build_actor": ("torchrl_delay.policies.mappo", "build_actor"),

@@ -11,7 +11,10 @@ the env's own (and after any delay channel or belief filter):
 
 The actor carries a list of such specs (:func:`add_policy_inputs`, set by its builder or by
 :func:`~torchrl_delay.policies.load_policy`); :func:`policy_input_transforms` turns them into fresh
-transforms for one env. The trainer, the evaluations and the experiment runner append them last.
+transforms for one env. The trainer, the evaluations and the experiment runner append them last;
+:func:`with_policy_inputs` wraps an env factory with them behind a delay-free channel, the env that
+world-model data is collected from
+(:func:`~torchrl_delay.world_model.collect_streams` refuses a policy whose inputs its env lacks).
 
 *Decision*: the spec lives on the module and is rebuilt from the checkpoint's config by the same
 builder that rebuilds the weights, so a shipped policy cannot be loaded without what it reads.
@@ -26,10 +29,12 @@ Example:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
 from torchrl.data import Unbounded
+from torchrl.envs import EnvBase
 from torchrl.envs.transforms import InitTracker, TensorDictPrimer, Transform
 
 __all__ = [
@@ -38,6 +43,7 @@ __all__ = [
     "RecurrentState",
     "add_policy_inputs",
     "policy_input_transforms",
+    "with_policy_inputs",
 ]
 
 #: the attribute of an actor that holds its input specs (a list)
@@ -85,3 +91,38 @@ def policy_input_transforms(policy, layout) -> list[Transform]:
     """Fresh input transforms of ``policy`` for one env of ``layout`` (``[]`` for most policies)."""
     specs = getattr(policy, INPUTS_ATTRIBUTE, None) or []
     return [t for spec in specs for t in spec.transforms(layout)]
+
+
+def with_policy_inputs(factory: Callable[..., EnvBase], policy, layout) -> Callable[..., EnvBase]:
+    """``factory`` with the input transforms ``policy`` reads through, behind a delay-free channel.
+
+    The env a recurrent or delay-aware policy collects delay-free data in
+    (:func:`~torchrl_delay.world_model.collect_streams`); ``factory`` itself for a policy that reads
+    the plain observation. The returned factory takes the same keyword arguments
+    (``num_envs``, ``seed``, ``max_steps``).
+
+    *Decision*: the channel comes first and the policy's transforms after it, as in the experiment
+    runner, because the transforms read what the policy would see (a history of the shown
+    observation, its recurrent state), and ``collect_streams`` uses an env that already holds a
+    channel as it is.
+
+    Example:
+        >>> from torchrl_delay.envs import make_env
+        >>> from torch import nn
+        >>> policy = nn.Identity()  # reads nothing beyond the observation
+        >>> with_policy_inputs(make_env, policy, "vmas/balance") is make_env
+        True
+    """
+    if not policy_input_transforms(policy, layout):
+        return factory
+    from torchrl.envs import Compose
+
+    from torchrl_delay.channel import DelayChannel
+    from torchrl_delay.seeding import SeededTransformedEnv
+
+    def make(**kwargs) -> EnvBase:
+        transforms = [DelayChannel(layout, emit_packets=False)]
+        transforms += policy_input_transforms(policy, layout)
+        return SeededTransformedEnv(factory(**kwargs), Compose(*transforms))
+
+    return make

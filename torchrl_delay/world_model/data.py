@@ -402,6 +402,29 @@ def _has_channel(env: EnvBase) -> bool:
     return any(isinstance(t, DelayChannel) for t in iter_transforms(env))
 
 
+def _check_policy_inputs(env: EnvBase, policy) -> None:
+    """Raise if ``policy`` reads keys that ``env`` produces nowhere (its specs).
+
+    *Decision*: checked before collecting, from the policy's ``in_keys`` and the env's observation,
+    state, done and action specs, because a recurrent or delay-aware policy on a bare env otherwise
+    fails inside the collector with a bare ``KeyError`` after the env is built.
+    """
+    in_keys = getattr(policy, "in_keys", None)
+    if not in_keys:
+        return
+    produced = set()
+    for spec in (env.observation_spec, env.state_spec, env.full_done_spec, env.full_action_spec):
+        produced.update(key_tuple(k) for k in spec.keys(True))
+    missing = [k for k in in_keys if key_tuple(k) not in produced]
+    if missing:
+        raise ValueError(
+            f"collect_streams: the policy reads {missing}, which the env does not produce. A "
+            "recurrent or delay-aware policy reads through its input transforms: pass the env "
+            "factory as torchrl_delay.policies.with_policy_inputs(factory, policy, layout), or an "
+            "env that holds them."
+        )
+
+
 def collect_streams(
     env: str | EnvBase | Callable[..., EnvBase],
     policy: TensorDictModuleBase | Callable | None = None,
@@ -440,7 +463,10 @@ def collect_streams(
         policy: the data-collecting policy, a TensorDict module reading the group's
             ``observation`` or ``true_observation`` (identical on a delay-free env), e.g. a
             loaded policy or :class:`~torchrl_delay.policies.VmasHeuristicPolicy` with
-            ``obs_key=(group, "true_observation")``; ``None`` for uniform random actions.
+            ``obs_key=(group, "true_observation")``; ``None`` for uniform random actions. A
+            policy that reads more than the env produces (a recurrent state, a history) is refused
+            with a ``ValueError``: give it the env of
+            :func:`torchrl_delay.policies.with_policy_inputs`.
         num_envs: parallel envs (the batch size a task or factory builds).
         frames: env steps collected in total (summed over envs), rounded up to whole batches of
             ``batch size * max_steps``.
@@ -506,6 +532,11 @@ def collect_streams(
     if not _has_channel(env):
         channel = DelayChannel(layout, FixedDelay(0), emit_packets=False)
         env = TransformedEnv(env, channel, auto_unwrap=False)  # no nesting warning
+    try:
+        _check_policy_inputs(env, policy)
+    except ValueError:
+        env.close(raise_if_closed=False)
+        raise
     return _collect(
         env,
         g,
