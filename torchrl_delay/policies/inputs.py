@@ -106,12 +106,26 @@ def with_policy_inputs(factory: Callable[..., EnvBase], policy, layout) -> Calla
     observation, its recurrent state), and ``collect_streams`` uses an env that already holds a
     channel as it is.
 
+    Args:
+        factory: an env factory, called as ``factory(num_envs=, seed=, max_steps=)``.
+        policy: the data-collecting policy (its input specs, :func:`add_policy_inputs`).
+        layout: the env's layout (an ``ObservationLayout``, what the channel takes).
+
     Example:
-        >>> from torchrl_delay.envs import make_env
+        >>> import functools
         >>> from torch import nn
-        >>> policy = nn.Identity()  # reads nothing beyond the observation
-        >>> with_policy_inputs(make_env, policy, "vmas/balance") is make_env
+        >>> from torchrl_delay.envs import make_env
+        >>> from torchrl_delay.layouts import get_layout
+        >>> factory = functools.partial(make_env, "vmas/balance")
+        >>> layout = get_layout("vmas/balance")
+        >>> with_policy_inputs(factory, nn.Identity(), layout) is factory  # reads nothing more
         True
+        >>> actor = nn.Identity()
+        >>> add_policy_inputs(actor, RecurrentState("agents_rnn_hidden", n_agents=4, hidden=8))
+        >>> env = with_policy_inputs(factory, actor, layout)(num_envs=2, seed=0, max_steps=10)
+        >>> td = env.reset()
+        >>> td["is_init"].shape, td["agents_rnn_hidden"].shape
+        (torch.Size([2, 1]), torch.Size([2, 4, 8]))
     """
     if not policy_input_transforms(policy, layout):
         return factory
